@@ -1,0 +1,333 @@
+"""Forward model of a three-contact probe resting on a cylindrical pipe.
+
+The thesis's Forward Model (ch. 3) in the product's conventions
+(``CONVENTIONS.md``):
+
+* Pipe frame P: X along the pipe axis (downstream), Z up for a level pipe,
+  Y = Z x X.  Gravity in P is ``g*(-sin(incline), 0, -cos(incline))``.
+* Clock angle omega (rad) about +X from the top; outward normal
+  ``n(omega) = Rx(omega) z = (0, -sin omega, cos omega)``.
+* Heading alpha (rad) from +X to the body x axis, right-handed about the
+  outward normal.
+* Body frame B: x forward, y left, z out of the pipe.
+
+Contacts are built at the top of the pipe (omega = 0) and then turned by
+``Rx(omega)``:
+
+* D1, D2 symmetric about the vertical through the axis, their separation
+  ``b`` horizontal and perpendicular to the heading; M (their midpoint) on the
+  vertical, at height ``z_D = sqrt(r^2 - (b/2 cos alpha)^2)``.
+* C in the vertical plane through M along the heading, ``|C - M| = |l|``, on
+  the surface, at the root nearest zero pitch: with ``C - M = u*h + t*z``
+  (``h`` the horizontal heading) the cylinder gives
+  ``cos^2(alpha) t^2 + 2 z_D t + K = 0`` with
+  ``K = l^2 sin^2(alpha) - (b/2)^2 cos^2(alpha)``; the stable small root is
+  ``t = -K / (z_D + sqrt(z_D^2 - cos^2(alpha) K))``.
+* Body axes: ``y = (D1 - D2)/b``, ``x = sign(l) (C - M)/|l|``, ``z = x X y``.
+
+Everything here is vectorized: angles may be arrays of any broadcastable
+shape; vectors gain a trailing axis of 3 and rotations two trailing axes of
+3 x 3.  SI units: metres, radians, m/s^2.  This module is a leaf (numpy only).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import numpy as np
+
+from .errors import GeometryError
+
+STANDARD_GRAVITY = 9.80665
+"""m/s^2, used unless configured otherwise."""
+
+
+@dataclass(frozen=True)
+class Probe:
+    """Three-contact probe geometry.
+
+    Attributes:
+        track_m: b, distance between the paired contacts D1 and D2 (m, > 0).
+        length_m: l, signed offset of the single contact C from M along body
+            x (m, non-zero; > 0 ahead of M, < 0 behind).
+    """
+
+    track_m: float
+    length_m: float
+
+    def __post_init__(self) -> None:
+        if not np.isfinite(self.track_m) or self.track_m <= 0:
+            raise GeometryError(f"probe track must be > 0, got {self.track_m * 1e3:g} mm")
+        if not np.isfinite(self.length_m) or self.length_m == 0:
+            raise GeometryError(
+                f"probe length (offset of contact C from M) must be non-zero, got {self.length_m * 1e3:g} mm"
+            )
+
+    @classmethod
+    def from_mm(cls, track_mm: float, length_mm: float) -> "Probe":
+        return cls(float(track_mm) * 1e-3, float(length_mm) * 1e-3)
+
+
+@dataclass(frozen=True)
+class Pipe:
+    """A straight cylindrical pipe.
+
+    Attributes:
+        od_m: outer diameter (m, > 0).
+        incline_rad: elevation of the +X axis (rad, |incline| < 90 deg).
+    """
+
+    od_m: float
+    incline_rad: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not np.isfinite(self.od_m) or self.od_m <= 0:
+            raise GeometryError(f"pipe OD must be > 0, got {self.od_m * 1e3:g} mm")
+        if not np.isfinite(self.incline_rad) or abs(self.incline_rad) >= np.pi / 2:
+            raise GeometryError(
+                f"pipe incline must be within (-90, 90) deg, got {np.degrees(self.incline_rad):g}"
+            )
+
+    @classmethod
+    def from_mm(cls, od_mm: float, incline_deg: float = 0.0) -> "Pipe":
+        return cls(float(od_mm) * 1e-3, float(np.radians(incline_deg)))
+
+    @property
+    def radius_m(self) -> float:
+        return 0.5 * self.od_m
+
+    def specific_force_pipe(self, g: float = STANDARD_GRAVITY) -> np.ndarray:
+        """Specific force at rest in P: ``-g_P = g*(sin incline, 0, cos incline)`` (m/s^2)."""
+        return g * np.array([np.sin(self.incline_rad), 0.0, np.cos(self.incline_rad)])
+
+
+class Contacts(NamedTuple):
+    """Contact points in the pipe frame P (m), each of shape (..., 3)."""
+
+    d1: np.ndarray
+    d2: np.ndarray
+    c: np.ndarray
+    m: np.ndarray
+
+
+class _Top(NamedTuple):
+    # Body axes and contact parameters at omega = 0, each (...,) or (..., 3).
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    z_d: np.ndarray
+    t: np.ndarray
+    u: np.ndarray
+
+
+def rot_x(angle: np.ndarray | float) -> np.ndarray:
+    """Rotation matrices Rx(angle), shape (..., 3, 3)."""
+    a = np.asarray(angle, dtype=float)
+    c, s = np.cos(a), np.sin(a)
+    o, z = np.ones_like(a), np.zeros_like(a)
+    return np.stack(
+        [np.stack([o, z, z], -1), np.stack([z, c, -s], -1), np.stack([z, s, c], -1)], -2
+    )
+
+
+def rot_y(angle: np.ndarray | float) -> np.ndarray:
+    """Rotation matrices Ry(angle), shape (..., 3, 3)."""
+    a = np.asarray(angle, dtype=float)
+    c, s = np.cos(a), np.sin(a)
+    o, z = np.ones_like(a), np.zeros_like(a)
+    return np.stack(
+        [np.stack([c, z, s], -1), np.stack([z, o, z], -1), np.stack([-s, z, c], -1)], -2
+    )
+
+
+def rot_z(angle: np.ndarray | float) -> np.ndarray:
+    """Rotation matrices Rz(angle), shape (..., 3, 3)."""
+    a = np.asarray(angle, dtype=float)
+    c, s = np.cos(a), np.sin(a)
+    o, z = np.ones_like(a), np.zeros_like(a)
+    return np.stack(
+        [np.stack([c, -s, z], -1), np.stack([s, c, z], -1), np.stack([z, z, o], -1)], -2
+    )
+
+
+def _fail(bad: np.ndarray, alpha: np.ndarray, reason: str) -> None:
+    if np.any(bad):
+        idx = np.argwhere(np.atleast_1d(bad))[0]
+        a = np.degrees(np.atleast_1d(np.broadcast_to(alpha, np.shape(bad)))[tuple(idx)])
+        n = int(np.count_nonzero(bad))
+        where = f" at alpha = {a:.6g} deg" + (f" (and {n - 1} more poses)" if n > 1 else "")
+        raise GeometryError(reason + where)
+
+
+def _top(alpha: np.ndarray, probe: Probe, pipe: Pipe) -> _Top:
+    """Body axes at the top of the pipe (omega = 0) for heading alpha (rad)."""
+    r = pipe.radius_m
+    h = 0.5 * probe.track_m
+    l = probe.length_m
+    ca, sa = np.cos(alpha), np.sin(alpha)
+    # Height of D1, D2 and M: (h cos a)^2 + z_D^2 = r^2
+    zd2 = r * r - (h * ca) ** 2
+    _fail(
+        zd2 <= 0,
+        alpha,
+        f"track {probe.track_m * 1e3:g} mm is wider than the pipe (OD {pipe.od_m * 1e3:g} mm) across the heading",
+    )
+    z_d = np.sqrt(np.maximum(zd2, 0.0))
+    # cos^2(a) t^2 + 2 z_D t + K = 0, K = l^2 sin^2 a - h^2 cos^2 a
+    big_a = ca * ca
+    k = (l * sa) ** 2 - (h * ca) ** 2
+    disc = z_d * z_d - big_a * k
+    _fail(
+        disc < 0,
+        alpha,
+        f"contact C ({abs(l) * 1e3:g} mm from M) cannot reach the surface of a {pipe.od_m * 1e3:g} mm OD pipe",
+    )
+    # Stable root nearest zero pitch: t = -K / (z_D + sqrt(disc))
+    t = -k / (z_d + np.sqrt(np.maximum(disc, 0.0)))
+    q = t / l
+    _fail(
+        np.abs(q) > 1.0,
+        alpha,
+        f"length {abs(l) * 1e3:g} mm cannot rest on 3 contacts: "
+        + ("shorter than the sagitta between the paired contacts" if np.any(t > 0) else f"too long for a {pipe.od_m * 1e3:g} mm OD pipe"),
+    )
+    p = np.sqrt(np.maximum(1.0 - q * q, 0.0))
+    x = np.stack([p * ca, p * sa, q], -1)
+    y = np.stack([-sa, ca, np.zeros_like(sa)], -1)
+    z = np.cross(x, y)
+    u = np.sign(l) * np.abs(l) * p
+    return _Top(x, y, z, z_d, t, u)
+
+
+def _as_angles(alpha, omega) -> tuple[np.ndarray, np.ndarray]:
+    a = np.asarray(alpha, dtype=float)
+    w = np.asarray(omega, dtype=float)
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(w))):
+        raise GeometryError("pose angles must be finite numbers")
+    return np.broadcast_arrays(a, w)
+
+
+def contacts(alpha, omega, probe: Probe, pipe: Pipe) -> Contacts:
+    """Contacts D1, D2, C and the reference point M in P (m).
+
+    Args:
+        alpha: heading (rad), any shape.
+        omega: clock angle (rad), broadcastable with alpha.
+    Raises:
+        GeometryError: the probe cannot rest on three contacts.
+    """
+    a, w = _as_angles(alpha, omega)
+    top = _top(a, probe, pipe)
+    h = 0.5 * probe.track_m
+    zero = np.zeros_like(a)
+    m0 = np.stack([zero, zero, top.z_d], -1)
+    d1 = m0 + h * top.y
+    d2 = m0 - h * top.y
+    head = np.stack([np.cos(a), np.sin(a), zero], -1)
+    c0 = m0 + top.u[..., None] * head + top.t[..., None] * np.array([0.0, 0.0, 1.0])
+    rx = rot_x(w)
+    turn = lambda v: np.einsum("...ij,...j->...i", rx, v)  # noqa: E731
+    return Contacts(turn(d1), turn(d2), turn(c0), turn(m0))
+
+
+def body_rotation(alpha, omega, probe: Probe, pipe: Pipe) -> np.ndarray:
+    """R_PB, shape (..., 3, 3): columns are the body axes x, y, z in P."""
+    a, w = _as_angles(alpha, omega)
+    top = _top(a, probe, pipe)
+    r0 = np.stack([top.x, top.y, top.z], -1)
+    return rot_x(w) @ r0
+
+
+def specific_force_body(alpha, omega, probe: Probe, pipe: Pipe, g: float = STANDARD_GRAVITY) -> np.ndarray:
+    """Accelerometer reading at rest in the body frame B (m/s^2), shape (..., 3).
+
+    ``f_B = R_PB^T (-g_P)``.
+    """
+    r_pb = body_rotation(alpha, omega, probe, pipe)
+    f_p = pipe.specific_force_pipe(g)
+    return np.einsum("...ji,j->...i", r_pb, f_p)
+
+
+def specific_force(
+    alpha, omega, probe: Probe, pipe: Pipe, mount: np.ndarray | None = None, g: float = STANDARD_GRAVITY
+) -> np.ndarray:
+    """Accelerometer reading at rest in a sensor frame S (m/s^2), shape (..., 3).
+
+    Args:
+        mount: R_BS (3 x 3) of the sensor, ``v_B = R_BS v_S``; None = identity.
+    ``f_S = R_BS^T f_B``.
+    """
+    f_b = specific_force_body(alpha, omega, probe, pipe, g)
+    if mount is None:
+        return f_b
+    return f_b @ np.asarray(mount, dtype=float)
+
+
+def specific_force_jacobian(
+    alpha, omega, probe: Probe, pipe: Pipe, g: float = STANDARD_GRAVITY
+) -> tuple[np.ndarray, np.ndarray]:
+    """Body-frame reading and its exact derivatives with respect to (alpha, omega).
+
+    Returns:
+        f_B (..., 3) and J (..., 3, 2) with ``J[..., :, 0] = df/dalpha`` and
+        ``J[..., :, 1] = df/domega`` (m/s^2 per rad).  For a sensor with mount
+        R_BS the reading is ``f_B @ R_BS`` and its Jacobian ``R_BS^T @ J``.
+    """
+    a, w = _as_angles(alpha, omega)
+    top = _top(a, probe, pipe)
+    r = pipe.radius_m
+    h = 0.5 * probe.track_m
+    l = probe.length_m
+    ca, sa = np.cos(a), np.sin(a)
+    # Differentiate the construction of _top along alpha.
+    z_d, t = top.z_d, top.t
+    big_a = ca * ca
+    k = (l * sa) ** 2 - (h * ca) ** 2
+    d_a = -2.0 * ca * sa
+    d_k = 2.0 * ca * sa * (l * l + h * h)
+    d_zd = h * h * ca * sa / z_d
+    disc = z_d * z_d - big_a * k
+    sq = np.sqrt(disc)
+    d_disc = 2.0 * z_d * d_zd - d_a * k - big_a * d_k
+    d_sq = d_disc / (2.0 * sq)
+    n = z_d + sq
+    d_t = (-d_k * n + k * (d_zd + d_sq)) / (n * n)
+    q = t / l
+    d_q = d_t / l
+    p = np.sqrt(1.0 - q * q)
+    d_p = -q * d_q / p
+    dx = np.stack([d_p * ca - p * sa, d_p * sa + p * ca, d_q], -1)
+    dy = np.stack([-ca, -sa, np.zeros_like(a)], -1)
+    dz = np.cross(dx, top.y) + np.cross(top.x, dy)
+    # g_top = Rx(omega)^T f_P ; f_B = R0^T g_top
+    f_p = pipe.specific_force_pipe(g)
+    cw, sw = np.cos(w), np.sin(w)
+    g_top = np.stack([np.full_like(w, f_p[0]), cw * f_p[1] + sw * f_p[2], -sw * f_p[1] + cw * f_p[2]], -1)
+    dg_top = np.stack([np.zeros_like(w), -sw * f_p[1] + cw * f_p[2], -cw * f_p[1] - sw * f_p[2]], -1)
+    dot = lambda u, v: np.sum(u * v, -1)  # noqa: E731
+    f_b = np.stack([dot(top.x, g_top), dot(top.y, g_top), dot(top.z, g_top)], -1)
+    df_da = np.stack([dot(dx, g_top), dot(dy, g_top), dot(dz, g_top)], -1)
+    df_dw = np.stack([dot(top.x, dg_top), dot(top.y, dg_top), dot(top.z, dg_top)], -1)
+    del r
+    return f_b, np.stack([df_da, df_dw], -1)
+
+
+def wrap_omega_deg(omega_deg):
+    """Clock angle in [0, 360) degrees."""
+    w = np.mod(omega_deg, 360.0)
+    return np.where(w >= 360.0, 0.0, w)
+
+
+def wrap_alpha_deg(alpha_deg):
+    """Heading in (-180, 180] degrees."""
+    a = np.asarray(alpha_deg, dtype=float)
+    return 180.0 - np.mod(180.0 - a, 360.0)
+
+
+def clock_string(omega_deg: float, upstream: bool = False) -> str:
+    """``h:mm`` on a 12-hour face, 12:00 at the top, 30 deg per hour."""
+    w = float(wrap_omega_deg(360.0 - omega_deg if upstream else omega_deg))
+    minutes = int(round(w * 2.0)) % 720
+    hour, minute = divmod(minutes, 60)
+    return f"{hour if hour else 12}:{minute:02d}"
