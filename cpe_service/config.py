@@ -1,0 +1,490 @@
+"""The CPE configuration: one TOML file, validated when loaded.
+
+Every key has a default, so an empty file (or none) is a valid configuration:
+the simulated probe on the thesis rig's 507 mm pipe.  Values are checked when
+loaded and a bad one raises :class:`ConfigurationError` naming the key and
+what to fix (``pipe.od_mm must be > 0, got -3``).  Unknown keys in known
+sections are reported as errors too (a typo must not silently fall back to
+a default); sections CPE does not know are kept in ``Config.extra``.
+
+Command-line overrides are ``KEY=VALUE`` strings with dotted keys
+(``pipe.od_mm=323.9``, ``sensors.s1.mount=galperin-symmetric``); the value is
+parsed as TOML when it can be, else taken as a string.
+
+Lengths are mm and angles degrees here (the user's units); the
+``*_m``/``*_rad`` properties give SI for the code.  See ``docs/cpe.example.toml``.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import ConfigurationError
+from .mounts import parse_mount
+
+_ID_RE = re.compile(r"^[A-Za-z0-9_-]+$")
+
+#: Defaults, section by section.  ``None`` means "not set".
+DEFAULTS: dict[str, dict[str, Any]] = {
+    "probe": {
+        "id": "cpe-sim",
+        "track_mm": 60.0,
+        "length_mm": 80.0,
+        "imu_lever_mm": [0.0, 0.0, 0.0],
+        "footprint_width_mm": 90.0,
+        "footprint_offset_mm": [0.0, 0.0],
+        "heading_hint_deg": 0.0,
+    },
+    "pipe": {"od_mm": 507.0, "incline_deg": 0.0, "gravity_mps2": 9.80665},
+    "device": {
+        "url": "",  # empty: the built-in simulated probe (sim:axial-tracks)
+        "record": "",  # raw capture path, empty: no recording
+        "baudrate": 921600,
+        "reconnect_max_s": 5.0,
+        "usb_serial": "",  # match a re-plugged port by USB serial number
+    },
+    "sensors": {},  # s0, s1: see SENSOR_DEFAULTS
+    "estimator": {
+        "rate_hz": 100.0,
+        "accel_noise_mps2": 0.03,  # per-axis 1-sigma of one averaged filter update
+        "gyro_noise_dps": 0.1,
+        "gate_sigma": 4.0,
+        "lost_after_s": 2.0,
+    },
+    "coverage": {
+        "cell_mm": 5.0,
+        "min_overlap_mm": 10.0,
+        "max_drift_deg_per_m": 5.0,
+        "roi": None,  # {axial_min_mm, axial_max_mm, omega_min_deg, omega_max_deg}, None: what was scanned
+    },
+    "zenoh": {
+        "mode": "peer",
+        "listen": ["tcp/127.0.0.1:7447"],
+        "connect": [],
+        "multicast_scouting": False,
+        "publish_raw": False,
+        "config_file": "",  # a zenoh JSON5 file merged under the keys above (TLS, access control, ...)
+        "options": {},  # zenoh config keys passed through: {"transport/link/tls/root_ca_certificate" = "..."}
+    },
+    "display": {"clock_view": "downstream"},
+}
+
+SENSOR_DEFAULTS: dict[str, dict[str, Any]] = {
+    "s0": {"mount": "identity", "enabled": True, "accel_bias_mps2": [0.0, 0.0, 0.0], "accel_matrix": None},
+    "s1": {"mount": "galperin-45-45", "enabled": True, "accel_bias_mps2": [0.0, 0.0, 0.0], "accel_matrix": None},
+}
+
+
+@dataclass
+class SensorConfig:
+    name: str
+    mount: np.ndarray  # R_BS, 3x3
+    enabled: bool
+    accel_bias_mps2: np.ndarray  # subtracted from the reading, sensor frame
+    accel_matrix: np.ndarray  # corrected = accel_matrix @ (raw - bias)
+    mount_spec: Any = None
+
+
+@dataclass
+class Config:
+    """A validated configuration.  ``data`` holds the merged TOML tree."""
+
+    data: dict[str, Any]
+    path: Path | None = None
+    sensors: dict[str, SensorConfig] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __getitem__(self, section: str) -> dict[str, Any]:
+        return self.data[section]
+
+    # Convenience accessors in SI units.
+    @property
+    def probe_id(self) -> str:
+        return self.data["probe"]["id"]
+
+    @property
+    def track_m(self) -> float:
+        return self.data["probe"]["track_mm"] * 1e-3
+
+    @property
+    def length_m(self) -> float:
+        return self.data["probe"]["length_mm"] * 1e-3
+
+    @property
+    def od_m(self) -> float:
+        return self.data["pipe"]["od_mm"] * 1e-3
+
+    @property
+    def incline_rad(self) -> float:
+        return math.radians(self.data["pipe"]["incline_deg"])
+
+    @property
+    def gravity(self) -> float:
+        return self.data["pipe"]["gravity_mps2"]
+
+    @property
+    def imu_lever_m(self) -> np.ndarray:
+        return np.asarray(self.data["probe"]["imu_lever_mm"], dtype=float) * 1e-3
+
+    @property
+    def heading_hint_rad(self) -> float:
+        return math.radians(self.data["probe"]["heading_hint_deg"])
+
+    @property
+    def device_url(self) -> str:
+        return self.data["device"]["url"] or "sim:axial-tracks"
+
+    @property
+    def simulated(self) -> bool:
+        return not self.data["device"]["url"] or self.data["device"]["url"].startswith("sim:")
+
+    def probe(self):
+        from .geometry import Probe
+
+        return Probe(self.track_m, self.length_m)
+
+    def pipe(self):
+        from .geometry import Pipe
+
+        return Pipe(self.od_m, self.incline_rad)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The configuration as a TOML-ready tree (mounts as given)."""
+        out = copy.deepcopy(self.data)
+        out.update(copy.deepcopy(self.extra))
+        return _strip_none(out)
+
+
+def _strip_none(d: Any) -> Any:
+    if isinstance(d, dict):
+        return {k: _strip_none(v) for k, v in d.items() if v is not None}
+    return d
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def _num(key: str, v: Any, *, gt: float | None = None, ge: float | None = None, nonzero: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)):
+        raise ConfigurationError(f"{key} must be a number, got {v!r}")
+    x = float(v)
+    if not math.isfinite(x):
+        raise ConfigurationError(f"{key} must be finite, got {v!r}")
+    if gt is not None and not x > gt:
+        raise ConfigurationError(f"{key} must be > {gt:g}, got {v:g}")
+    if ge is not None and not x >= ge:
+        raise ConfigurationError(f"{key} must be >= {ge:g}, got {v:g}")
+    if nonzero and x == 0:
+        raise ConfigurationError(f"{key} must be non-zero, got 0")
+    return x
+
+
+def _vec(key: str, v: Any, n: int) -> list[float]:
+    if not isinstance(v, (list, tuple)) or len(v) != n:
+        raise ConfigurationError(f"{key} must be a list of {n} numbers, got {v!r}")
+    return [_num(f"{key}[{i}]", x) for i, x in enumerate(v)]
+
+
+def _str(key: str, v: Any) -> str:
+    if not isinstance(v, str):
+        raise ConfigurationError(f"{key} must be a string, got {v!r}")
+    return v
+
+
+def _bool(key: str, v: Any) -> bool:
+    if not isinstance(v, bool):
+        raise ConfigurationError(f"{key} must be true or false, got {v!r}")
+    return v
+
+
+def _strlist(key: str, v: Any) -> list[str]:
+    if isinstance(v, str):
+        v = [v]
+    if not isinstance(v, list) or not all(isinstance(x, str) for x in v):
+        raise ConfigurationError(f"{key} must be a list of strings, got {v!r}")
+    return list(v)
+
+
+def _merge(section: str, defaults: dict[str, Any], given: Any) -> dict[str, Any]:
+    if not isinstance(given, dict):
+        raise ConfigurationError(f"[{section}] must be a table, got {given!r}")
+    unknown = sorted(set(given) - set(defaults))
+    if unknown:
+        raise ConfigurationError(
+            f"unknown key{'s' if len(unknown) > 1 else ''} {', '.join(f'{section}.{k}' for k in unknown)}; "
+            f"known keys in [{section}]: {', '.join(defaults)}"
+        )
+    out = copy.deepcopy(defaults)
+    out.update(given)
+    return out
+
+
+def _validate(tree: dict[str, Any]) -> tuple[dict[str, Any], dict[str, SensorConfig], dict[str, Any]]:
+    data: dict[str, Any] = {}
+    extra = {k: v for k, v in tree.items() if k not in DEFAULTS}
+    for section, defaults in DEFAULTS.items():
+        if section == "sensors":
+            continue
+        data[section] = _merge(section, defaults, tree.get(section, {}))
+
+    p = data["probe"]
+    p["id"] = _str("probe.id", p["id"])
+    if not _ID_RE.match(p["id"]):
+        raise ConfigurationError(
+            f"probe.id must be one zenoh key segment (letters, digits, '-', '_'), got {p['id']!r}"
+        )
+    p["track_mm"] = _num("probe.track_mm", p["track_mm"], gt=0)
+    p["length_mm"] = _num("probe.length_mm", p["length_mm"], nonzero=True)
+    p["imu_lever_mm"] = _vec("probe.imu_lever_mm", p["imu_lever_mm"], 3)
+    p["footprint_width_mm"] = _num("probe.footprint_width_mm", p["footprint_width_mm"], gt=0)
+    p["footprint_offset_mm"] = _vec("probe.footprint_offset_mm", p["footprint_offset_mm"], 2)
+    p["heading_hint_deg"] = _num("probe.heading_hint_deg", p["heading_hint_deg"])
+
+    q = data["pipe"]
+    q["od_mm"] = _num("pipe.od_mm", q["od_mm"], gt=0)
+    q["incline_deg"] = _num("pipe.incline_deg", q["incline_deg"])
+    if abs(q["incline_deg"]) >= 90:
+        raise ConfigurationError(f"pipe.incline_deg must be within (-90, 90), got {q['incline_deg']:g}")
+    q["gravity_mps2"] = _num("pipe.gravity_mps2", q["gravity_mps2"], gt=0)
+
+    d = data["device"]
+    d["url"] = _str("device.url", d["url"])
+    d["record"] = _str("device.record", d["record"])
+    d["usb_serial"] = _str("device.usb_serial", d["usb_serial"])
+    d["baudrate"] = int(_num("device.baudrate", d["baudrate"], gt=0))
+    d["reconnect_max_s"] = _num("device.reconnect_max_s", d["reconnect_max_s"], gt=0)
+
+    e = data["estimator"]
+    e["rate_hz"] = _num("estimator.rate_hz", e["rate_hz"], gt=0)
+    if e["rate_hz"] > 1600:
+        raise ConfigurationError(f"estimator.rate_hz must be <= 1600 (the fastest sensor rate), got {e['rate_hz']:g}")
+    for k in ("accel_noise_mps2", "gyro_noise_dps", "gate_sigma", "lost_after_s"):
+        e[k] = _num(f"estimator.{k}", e[k], gt=0)
+
+    c = data["coverage"]
+    c["cell_mm"] = _num("coverage.cell_mm", c["cell_mm"], gt=0)
+    c["min_overlap_mm"] = _num("coverage.min_overlap_mm", c["min_overlap_mm"])
+    c["max_drift_deg_per_m"] = _num("coverage.max_drift_deg_per_m", c["max_drift_deg_per_m"], gt=0)
+    if c["roi"] is not None:
+        roi = _merge(
+            "coverage.roi",
+            {"axial_min_mm": None, "axial_max_mm": None, "omega_min_deg": 0.0, "omega_max_deg": 360.0},
+            c["roi"],
+        )
+        for k in roi:
+            if roi[k] is None:
+                raise ConfigurationError(f"coverage.roi.{k} is required when coverage.roi is given")
+            roi[k] = _num(f"coverage.roi.{k}", roi[k])
+        if roi["axial_max_mm"] <= roi["axial_min_mm"]:
+            raise ConfigurationError(
+                f"coverage.roi.axial_max_mm must be > axial_min_mm, got {roi['axial_max_mm']:g} <= {roi['axial_min_mm']:g}"
+            )
+        c["roi"] = roi
+
+    z = data["zenoh"]
+    z["mode"] = _str("zenoh.mode", z["mode"])
+    if z["mode"] not in ("peer", "client", "router"):
+        raise ConfigurationError(f"zenoh.mode must be 'peer', 'client' or 'router', got {z['mode']!r}")
+    z["listen"] = _strlist("zenoh.listen", z["listen"])
+    z["connect"] = _strlist("zenoh.connect", z["connect"])
+    for key in ("listen", "connect"):
+        for ep in z[key]:
+            if "/" not in ep:
+                raise ConfigurationError(f"zenoh.{key} endpoint {ep!r} must look like 'tcp/127.0.0.1:7447'")
+    if z["mode"] == "client" and not z["connect"]:
+        raise ConfigurationError("zenoh.connect must name a router when zenoh.mode = 'client'")
+    z["multicast_scouting"] = _bool("zenoh.multicast_scouting", z["multicast_scouting"])
+    z["publish_raw"] = _bool("zenoh.publish_raw", z["publish_raw"])
+    z["config_file"] = _str("zenoh.config_file", z["config_file"])
+    if not isinstance(z["options"], dict):
+        raise ConfigurationError(f"zenoh.options must be a table of zenoh config keys, got {z['options']!r}")
+
+    v = data["display"]
+    if v["clock_view"] not in ("downstream", "upstream"):
+        raise ConfigurationError(f"display.clock_view must be 'downstream' or 'upstream', got {v['clock_view']!r}")
+
+    # Sensors.
+    given_sensors = tree.get("sensors", {})
+    if not isinstance(given_sensors, dict):
+        raise ConfigurationError("[sensors] must be a table with s0 and s1")
+    unknown = sorted(set(given_sensors) - set(SENSOR_DEFAULTS))
+    if unknown:
+        raise ConfigurationError(f"unknown sensor {', '.join(unknown)}; the probe has sensors s0 and s1")
+    data["sensors"] = {}
+    sensors: dict[str, SensorConfig] = {}
+    for name, defaults in SENSOR_DEFAULTS.items():
+        s = _merge(f"sensors.{name}", defaults, given_sensors.get(name, {}))
+        data["sensors"][name] = s
+        key = f"sensors.{name}"
+        mount = parse_mount(s["mount"], f"{key}.mount")
+        enabled = _bool(f"{key}.enabled", s["enabled"])
+        bias = np.asarray(_vec(f"{key}.accel_bias_mps2", s["accel_bias_mps2"], 3))
+        if s["accel_matrix"] is None:
+            mat = np.eye(3)
+        else:
+            try:
+                mat = np.asarray(s["accel_matrix"], dtype=float)
+            except (TypeError, ValueError) as exc:
+                raise ConfigurationError(f"{key}.accel_matrix must be a 3x3 matrix of numbers") from exc
+            if mat.shape != (3, 3) or not np.all(np.isfinite(mat)):
+                raise ConfigurationError(f"{key}.accel_matrix must be a 3x3 matrix of numbers")
+            if abs(np.linalg.det(mat)) < 0.5:
+                raise ConfigurationError(f"{key}.accel_matrix is far from a calibration (det {np.linalg.det(mat):.3g})")
+        sensors[name] = SensorConfig(name, mount, enabled, bias, mat, s["mount"])
+    if not any(s.enabled for s in sensors.values()):
+        raise ConfigurationError("at least one of sensors.s0.enabled, sensors.s1.enabled must be true")
+    return data, sensors, extra
+
+
+# --------------------------------------------------------------------------- loading
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """``a.b.c=VALUE`` -> (["a", "b", "c"], value parsed as TOML, else string)."""
+    if "=" not in text:
+        raise ConfigurationError(f"override {text!r} must look like KEY=VALUE, e.g. pipe.od_mm=323.9")
+    key, raw = text.split("=", 1)
+    path = [k.strip() for k in key.strip().split(".")]
+    if not all(path):
+        raise ConfigurationError(f"override {text!r}: empty key segment")
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()
+    return path, value
+
+
+def apply_overrides(tree: dict[str, Any], overrides: list[str]) -> dict[str, Any]:
+    tree = copy.deepcopy(tree)
+    for text in overrides:
+        path, value = parse_override(text)
+        node = tree
+        for k in path[:-1]:
+            node = node.setdefault(k, {})
+            if not isinstance(node, dict):
+                raise ConfigurationError(f"override {text!r}: {k} is not a table")
+        node[path[-1]] = value
+    return tree
+
+
+def config_from_dict(tree: dict[str, Any], path: Path | None = None) -> Config:
+    data, sensors, extra = _validate(tree)
+    return Config(data=data, path=path, sensors=sensors, extra=extra)
+
+
+def load_config(path: str | Path | None = None, overrides: list[str] | None = None) -> Config:
+    """Load, merge with defaults, apply overrides and validate.
+
+    Relative paths inside the file (``device.url = "file:capture.bin"``,
+    ``device.record``, ``zenoh.config_file``) are resolved against the file's
+    folder.
+
+    Raises:
+        ConfigurationError: unreadable file, TOML syntax error, or a bad value.
+    """
+    tree: dict[str, Any] = {}
+    p = None
+    if path is not None:
+        p = Path(path)
+        try:
+            text = p.read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ConfigurationError(f"cannot read configuration {p}: {exc.strerror or exc}") from exc
+        try:
+            tree = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise ConfigurationError(f"{p}: {exc}") from exc
+        _resolve_paths(tree, p.parent)
+    tree = apply_overrides(tree, overrides or [])
+    try:
+        return config_from_dict(tree, p)
+    except ConfigurationError as exc:
+        if p is not None:
+            raise ConfigurationError(f"{p}: {exc}") from exc
+        raise
+
+
+def _resolve_paths(tree: dict[str, Any], base: Path) -> None:
+    dev = tree.get("device")
+    if isinstance(dev, dict):
+        url = dev.get("url")
+        if isinstance(url, str) and url.startswith("file:"):
+            rest = url[5:]
+            name, sep, query = rest.partition("?")
+            if name and not Path(name).is_absolute():
+                dev["url"] = "file:" + str((base / name)) + (sep + query if sep else "")
+        rec = dev.get("record")
+        if isinstance(rec, str) and rec and not Path(rec).is_absolute():
+            dev["record"] = str(base / rec)
+    z = tree.get("zenoh")
+    if isinstance(z, dict):
+        cf = z.get("config_file")
+        if isinstance(cf, str) and cf and not Path(cf).is_absolute():
+            z["config_file"] = str(base / cf)
+
+
+# --------------------------------------------------------------------------- writing
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            raise ConfigurationError(f"cannot write non-finite number {v!r} to TOML")
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"').replace("\n", "\\n") + '"'
+    if isinstance(v, np.ndarray):
+        return _toml_value(v.tolist())
+    if isinstance(v, np.generic):
+        return _toml_value(v.item())
+    if isinstance(v, (list, tuple)):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{ " + ", ".join(f"{_toml_key(k)} = {_toml_value(x)}" for k, x in v.items()) + " }"
+    raise ConfigurationError(f"cannot write {type(v).__name__} to TOML")
+
+
+def _toml_key(k: str) -> str:
+    return k if re.match(r"^[A-Za-z0-9_-]+$", k) else _toml_value(k)
+
+
+def dumps_toml(tree: dict[str, Any], header: str = "") -> str:
+    """Write a nested dict as TOML (tables of scalars, lists and inline tables)."""
+    lines: list[str] = [f"# {ln}" for ln in header.splitlines()]
+
+    def table(prefix: str, d: dict[str, Any]) -> None:
+        scalars = {k: v for k, v in d.items() if v is not None and not (isinstance(v, dict) and _is_table(v))}
+        subs = {k: v for k, v in d.items() if isinstance(v, dict) and _is_table(v)}
+        if prefix and (scalars or not subs):
+            lines.append("")
+            lines.append(f"[{prefix}]")
+        for k, v in scalars.items():
+            lines.append(f"{_toml_key(k)} = {_toml_value(v)}")
+        for k, v in subs.items():
+            table(f"{prefix}.{_toml_key(k)}" if prefix else _toml_key(k), v)
+
+    table("", tree)
+    return "\n".join(lines).lstrip("\n") + "\n"
+
+
+def _is_table(d: dict[str, Any]) -> bool:
+    # Small tables of scalars stay inline only where TOML needs it (mount specs, roi, options).
+    return not (set(d) <= {"roll_deg", "pitch_deg", "yaw_deg"})
+
+
+def write_config(tree: dict[str, Any], path: str | Path, header: str = "") -> None:
+    """Write a configuration tree as TOML; it is validated first."""
+    config_from_dict(tree)
+    Path(path).write_text(dumps_toml(tree, header), encoding="utf-8")
