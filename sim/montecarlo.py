@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -44,6 +45,8 @@ __all__ = [
     "build_path",
     "run_study",
 ]
+
+ArrayOrFloat = np.ndarray | float
 
 CASES: tuple[str, ...] = ("1rev", "10rev", "raster")
 
@@ -158,6 +161,9 @@ class StudyResult:
     final_arc_err_m: np.ndarray
     runtime_s: float
     params: StudyParams = field(repr=False)
+    #: The EKF's own 1-sigma of the final axial and arc estimates, m (None for dead reckoning).
+    filter_axial_std_m: np.ndarray | None = field(default=None, repr=False)
+    filter_arc_std_m: np.ndarray | None = field(default=None, repr=False)
 
     @property
     def std_mm(self) -> float:
@@ -248,6 +254,26 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
 
 
+def _joseph(
+    m: Sequence[Sequence[ArrayOrFloat]],
+    n: Sequence[Sequence[ArrayOrFloat]],
+    kk: Sequence[Sequence[ArrayOrFloat]],
+    r_diag: tuple[float, float],
+) -> tuple[np.ndarray, ...]:
+    """Joseph-form posterior ``M N M^T + K R K^T`` from 3x3 / 3x2 nested tuples of arrays.
+
+    ``m`` = I - K H, ``n`` = P_hat, ``kk`` = K, ``r_diag`` = diagonal of R. Returns the six
+    distinct entries (00, 01, 02, 11, 12, 22) of the symmetric result.
+    """
+    mp = [[m[i][0] * n[0][j] + m[i][1] * n[1][j] + m[i][2] * n[2][j] for j in range(3)]
+          for i in range(3)]
+    out = []
+    for i, j in ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2)):
+        mpm = mp[i][0] * m[j][0] + mp[i][1] * m[j][1] + mp[i][2] * m[j][2]
+        out.append(mpm + r_diag[0] * kk[i][0] * kk[j][0] + r_diag[1] * kk[i][1] * kk[j][1])
+    return tuple(out)
+
+
 def run_study(
     case: str,
     trials: int = 10000,
@@ -271,11 +297,13 @@ def run_study(
     enc_rng, ang_rng = (np.random.default_rng(s) for s in np.random.SeedSequence(seed).spawn(2))
 
     x = np.broadcast_to(path.pose[0], (trials, 3)).copy()
-    if with_angles:
-        P = np.zeros((trials, 3, 3))
-        q = p.q_sigma_enc_m_s**2
-        r_arc = (r * p.r_sigma_angle_rad) ** 2
-        r_alpha = p.r_sigma_angle_rad**2
+    # P is symmetric 3x3 per trial, kept as its six distinct entries (arrays of shape (trials,))
+    # over (axial, arc, alpha); the pose is known at the start, so P_0 = 0.
+    zeros = np.zeros(trials)
+    p00, p01, p02, p11, p12, p22 = (zeros.copy() for _ in range(6))
+    q = p.q_sigma_enc_m_s**2
+    r_arc = (r * p.r_sigma_angle_rad) ** 2
+    r_alpha = p.r_sigma_angle_rad**2
 
     for k in range(path.steps):
         noise = enc_rng.standard_normal((trials, 2)) * p.sigma_enc_m_s
@@ -290,52 +318,53 @@ def run_study(
         s, c = np.sin(x[:, 2]), np.cos(x[:, 2])
         # x_hat = f(x, u)
         x = _step(x, v_r, v_l, dt, b)
-        # A = df/dx: d axial/d alpha = -v sin(a) dt, d arc/d alpha = -v cos(a) dt
+        # A = df/dx = I + a02 e0 e2^T + a12 e1 e2^T:
+        # d axial/d alpha = -v sin(alpha) dt, d arc/d alpha = -v cos(alpha) dt
         a02 = -v * s * dt
         a12 = -v * c * dt
-        # W = df/du (columns v_r, v_l): (cos a dt/2, -sin a dt/2, +-dt/b)
+        # W = df/du, columns (v_r, v_l) = (w0, w1, +w2), (w0, w1, -w2)
         w0 = 0.5 * c * dt
         w1 = -0.5 * s * dt
         w2 = dt / b
-        # P_hat = A P A^T + W Q W^T   (A = I + e_i a_i2 e_2^T, written out)
-        AP = P.copy()
-        AP[:, 0, :] += a02[:, None] * P[:, 2, :]
-        AP[:, 1, :] += a12[:, None] * P[:, 2, :]
-        Pp = AP.copy()
-        Pp[:, :, 0] += AP[:, :, 2] * a02[:, None]
-        Pp[:, :, 1] += AP[:, :, 2] * a12[:, None]
-        # W Q W^T with Q = q I: the two wheels' columns differ only in the sign of row 2
-        Pp[:, 0, 0] += 2 * q * w0 * w0
-        Pp[:, 0, 1] += 2 * q * w0 * w1
-        Pp[:, 1, 0] += 2 * q * w0 * w1
-        Pp[:, 1, 1] += 2 * q * w1 * w1
-        Pp[:, 2, 2] += 2 * q * w2 * w2
+        # P_hat = A P A^T + W Q W^T, Q = diag(q, q): W Q W^T = 2q (w0, w1, 0)(w0, w1, 0)^T
+        #                                                    + 2q w2^2 e2 e2^T
+        n00 = p00 + 2.0 * a02 * p02 + a02 * a02 * p22 + 2.0 * q * w0 * w0
+        n01 = p01 + a02 * p12 + a12 * p02 + a02 * a12 * p22 + 2.0 * q * w0 * w1
+        n02 = p02 + a02 * p22
+        n11 = p11 + 2.0 * a12 * p12 + a12 * a12 * p22 + 2.0 * q * w1 * w1
+        n12 = p12 + a12 * p22
+        n22 = p22 + 2.0 * q * w2 * w2
 
         # --- update with z = (r omega, alpha) (eqs. 6.11-6.13), H = [[0,1,0],[0,0,1]] ---
-        k_true = k + 1
-        omega_meas = path.pose[k_true, 1] / r + ang_rng.standard_normal(trials) * p.sigma_angle_rad
-        alpha_meas = path.pose[k_true, 2] + ang_rng.standard_normal(trials) * p.sigma_angle_rad
+        omega_meas = path.pose[k + 1, 1] / r + ang_rng.standard_normal(trials) * p.sigma_angle_rad
+        alpha_meas = path.pose[k + 1, 2] + ang_rng.standard_normal(trials) * p.sigma_angle_rad
         # y = z - h(x_hat), angles wrapped (the sensor reports omega in [0, 360))
         y0 = r * _wrap(omega_meas - x[:, 1] / r)
         y1 = _wrap(alpha_meas - x[:, 2])
         # S = H P_hat H^T + R
-        s00 = Pp[:, 1, 1] + r_arc
-        s01 = Pp[:, 1, 2]
-        s11 = Pp[:, 2, 2] + r_alpha
+        s00 = n11 + r_arc
+        s01 = n12
+        s11 = n22 + r_alpha
         det = s00 * s11 - s01 * s01
         i00, i01, i11 = s11 / det, -s01 / det, s00 / det
-        # K = P_hat H^T S^-1   (3 x 2)
-        PH0, PH1 = Pp[:, :, 1], Pp[:, :, 2]
-        K0 = PH0 * i00[:, None] + PH1 * i01[:, None]
-        K1 = PH0 * i01[:, None] + PH1 * i11[:, None]
+        # K = P_hat H^T S^-1: rows (axial, arc, alpha), columns (arc meas., alpha meas.)
+        k00, k01 = n01 * i00 + n02 * i01, n01 * i01 + n02 * i11
+        k10, k11 = n11 * i00 + n12 * i01, n11 * i01 + n12 * i11
+        k20, k21 = n12 * i00 + n22 * i01, n12 * i01 + n22 * i11
         # x = x_hat + K y
-        x = x + K0 * y0[:, None] + K1 * y1[:, None]
-        # P = (I - K H) P_hat (I - K H)^T + K R K^T   (Joseph form, stays symmetric PSD)
-        IKH = np.broadcast_to(np.eye(3), (trials, 3, 3)).copy()
-        IKH[:, :, 1] -= K0
-        IKH[:, :, 2] -= K1
-        P = np.einsum("nij,njk,nlk->nil", IKH, Pp, IKH, optimize=False)
-        P += r_arc * K0[:, :, None] * K0[:, None, :] + r_alpha * K1[:, :, None] * K1[:, None, :]
+        x[:, 0] += k00 * y0 + k01 * y1
+        x[:, 1] += k10 * y0 + k11 * y1
+        x[:, 2] += k20 * y0 + k21 * y1
+        # P = (I - K H) P_hat (I - K H)^T + K R K^T   (Joseph form: symmetric, PSD)
+        # M = I - K H has rows (1, -k00, -k01), (0, 1 - k10, -k11), (0, -k20, 1 - k21)
+        m = (
+            (1.0, -k00, -k01),
+            (0.0, 1.0 - k10, -k11),
+            (0.0, -k20, 1.0 - k21),
+        )
+        n = ((n00, n01, n02), (n01, n11, n12), (n02, n12, n22))
+        kk = ((k00, k01), (k10, k11), (k20, k21))
+        p00, p01, p02, p11, p12, p22 = _joseph(m, n, kk, (r_arc, r_alpha))
 
     truth = path.pose[-1]
     d_axial = x[:, 0] - truth[0]
@@ -353,4 +382,6 @@ def run_study(
         final_arc_err_m=d_arc,
         runtime_s=time.perf_counter() - start,
         params=p,
+        filter_axial_std_m=np.sqrt(p00) if with_angles else None,
+        filter_arc_std_m=np.sqrt(p11) if with_angles else None,
     )
