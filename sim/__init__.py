@@ -1,0 +1,93 @@
+"""The simulated probe: a three-contact probe with two BMX160s moving on a pipe.
+
+``simulate(name, seed=0, duration_s=None, **params) -> SimResult`` runs one
+scenario of the library (``SCENARIOS``: name -> one-line description) and
+returns the raw capture (CPE serial protocol bytes), the truth at every
+sensor-0 sample, the configuration describing the probe (a TOML tree for
+:mod:`cpe_service.config`, ``device.url = "file:capture.bin"``), the drawn
+per-unit sensor errors and scenario metadata.  ``sim.device.SimDevice``
+streams a scenario in real time; ``cpe sim`` is the command line.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from . import scenarios as _scenarios
+from .stream import StreamGenerator
+
+#: Scenario name -> one-line description.
+SCENARIOS: dict[str, str] = _scenarios.names()
+
+#: Truth columns, in CSV order.
+TRUTH_COLUMNS = ("t_s", "omega_deg", "alpha_deg", "axial_mm", "arc_mm", "on_pipe")
+
+
+@dataclass
+class SimResult:
+    """One simulated capture.
+
+    Attributes:
+        capture: the bytes as read from the serial port.
+        truth: arrays per column of ``TRUTH_COLUMNS``, one row per sensor-0
+            sample (``t_s``: device time since the first packet, s;
+            ``omega_deg`` in [0, 360), ``alpha_deg`` in (-180, 180],
+            ``axial_mm`` X of M, ``arc_mm`` = r_outer * omega, ``on_pipe`` bool).
+        config: TOML tree (probe, pipe, device, sensors) describing the probe.
+        sensor_errors: per sensor (0, 1): ``accel_matrix`` A, ``accel_bias_mps2``
+            b (at the run's mean temperature), ``gyro_bias_dps``, ``gyro_matrix``,
+            ``mount_true`` (R_BS used), with ``accel = A @ f_S + b + noise``.
+        meta: scenario facts (track layout, placements, fault windows, ...).
+    """
+
+    capture: bytes
+    truth: dict[str, np.ndarray]
+    config: dict[str, Any]
+    sensor_errors: dict[int, dict[str, Any]] = field(default_factory=dict)
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
+def generator(scn: "_scenarios.Scenario", seed: int = 0) -> StreamGenerator:
+    """A :class:`StreamGenerator` for a built scenario."""
+    return StreamGenerator(
+        traj=scn.trajectory,
+        pipe=scn.pipe_true,
+        lever_m=scn.lever_m,
+        units=scn.units,
+        sensor_spec=scn.sensor_spec,
+        encoder_spec=scn.encoder_spec,
+        device=scn.device,
+        events=scn.events,
+        faults=scn.faults,
+        seed=seed,
+        period_s=scn.period_s,
+        wheel_scales=scn.wheel_scales,
+    )
+
+
+def simulate(name: str, seed: int = 0, duration_s: float | None = None, **params: Any) -> SimResult:
+    """Run scenario ``name`` for ``duration_s`` seconds (default: the scenario's own).
+
+    Raises:
+        ConfigurationError: unknown scenario or parameter, or a bad value.
+        GeometryError: a probe that cannot rest on the pipe.
+    """
+    scn = _scenarios.build(name, seed=seed, duration_s=duration_s, **params)
+    capture, truth = generator(scn, seed).run(scn.duration_s)
+    errors = {i: u.report(0.5 * scn.duration_s) for i, u in scn.units.items()}
+    meta = {"scenario": name, "seed": seed, "duration_s": scn.duration_s, **scn.meta}
+    if scn.encoder_spec is not None:
+        meta["encoder"] = {
+            "ticks_per_m": scn.encoder_spec.ticks_per_m,
+            "channels": list(scn.encoder_spec.channels),
+            "wheelbase_mm": scn.encoder_spec.wheelbase_m * 1e3,
+            "slip": scn.encoder_spec.slip,
+            "scale_true": {int(k): v for k, v in scn.wheel_scales.items()},
+        }
+    return SimResult(capture, truth, scn.config, errors, meta)
+
+
+__all__ = ["SCENARIOS", "SimResult", "simulate", "TRUTH_COLUMNS", "generator"]

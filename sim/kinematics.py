@@ -1,0 +1,250 @@
+"""Kinematics of a probe moving on (and carried off) a pipe.
+
+A trajectory gives the pose of the probe body at any device time ``t`` (s,
+``t_s`` of CONVENTIONS: 0 at the first packet of the stream): the rotation
+``R_PB`` (columns = body axes in the pipe frame P) and the position of the
+reference point M in P (m).  On the pipe the pose comes from the forward
+model (:mod:`cpe_service.geometry`) at the heading alpha, clock angle omega
+and axial position; while lifted the probe is carried smoothly: the same
+"shadow" pose, raised along the outward normal by the lift height, so that
+the gyroscope sees every turn made in the air.
+
+:func:`sensor_motion` turns a trajectory into what an IMU at a lever arm
+from M measures, vectorized over all sample times at once:
+
+* specific force ``f_B = R_PB^T (a - g_P)`` where ``a`` is the second
+  derivative of the sensor position ``M + R_PB imu_lever`` (fourth-order
+  central differences, step ``h``), plus any impact acceleration;
+* body angular rate ``omega_B = vee(R_PB^T dR_PB/dt)``.
+
+SI units throughout: s, m, rad, m/s^2, rad/s.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from cpe_service.geometry import STANDARD_GRAVITY, Pipe, Probe, body_rotation, contacts
+
+#: Lift height (m) below which the probe counts as resting on the pipe.
+ON_PIPE_LIFT_M = 0.5e-3
+
+
+def smoothstep(s: np.ndarray) -> np.ndarray:
+    """Minimum-jerk step 10 s^3 - 15 s^4 + 6 s^5 on [0, 1], clamped outside.
+
+    Zero velocity and acceleration at both ends, so moves built from it are C2.
+    """
+    s = np.clip(s, 0.0, 1.0)
+    return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
+
+
+@dataclass
+class Channel:
+    """One scalar coordinate of a trajectory as a function of time.
+
+    ``x(t) = start + sum_k delta_k * smoothstep((t - t0_k) / dur_k)
+    + sum_j amp_j * w_j(t) * sin(2 pi f_j t + phase_j)``, with ``w_j`` a smooth
+    window that is 1 on ``[on_j, off_j]`` and ramps over ``ramp_j`` seconds.
+    """
+
+    start: float = 0.0
+    steps: list[tuple[float, float, float]] = field(default_factory=list)  # (t0, dur, delta)
+    waves: list[tuple[float, float, float, float, float, float]] = field(default_factory=list)
+    # (amp, freq_hz, phase_rad, on_s, off_s, ramp_s)
+
+    def add_step(self, t0: float, dur: float, delta: float) -> None:
+        if delta != 0.0:
+            self.steps.append((float(t0), max(float(dur), 1e-6), float(delta)))
+
+    def add_wave(self, amp: float, freq_hz: float, phase: float, on_s: float, off_s: float, ramp_s: float = 0.5) -> None:
+        self.waves.append((float(amp), float(freq_hz), float(phase), float(on_s), float(off_s), max(float(ramp_s), 1e-3)))
+
+    def end_value(self) -> float:
+        return self.start + sum(d for _, _, d in self.steps)
+
+    def __call__(self, t: np.ndarray) -> np.ndarray:
+        t = np.asarray(t, dtype=float)
+        x = np.full(t.shape, self.start)
+        for t0, dur, delta in self.steps:
+            x += delta * smoothstep((t - t0) / dur)
+        for amp, f, ph, on, off, ramp in self.waves:
+            w = smoothstep((t - on) / ramp) * (1.0 - smoothstep((t - off) / ramp))
+            x += amp * w * np.sin(2.0 * np.pi * f * t + ph)
+        return x
+
+
+@dataclass(frozen=True)
+class Impact:
+    """A tap: a damped oscillation of acceleration along the outward normal.
+
+    ``a(t) = peak * exp(-(t - t0)/decay) * sin(2 pi f (t - t0))`` for t >= t0
+    (m/s^2 in P along n(omega)); its displacement (well under 1 mm) is left out
+    of the pose.
+    """
+
+    t0: float
+    peak_mps2: float
+    freq_hz: float = 120.0
+    decay_s: float = 0.006
+
+    def accel(self, t: np.ndarray) -> np.ndarray:
+        dt = np.asarray(t, dtype=float) - self.t0
+        on = (dt >= 0) & (dt < 12.0 * self.decay_s)
+        d = np.where(on, dt, 0.0)
+        # The sine's first peak is at 1/(4f); scale so that the largest |a| is peak_mps2.
+        tp = np.arctan(2.0 * np.pi * self.freq_hz * self.decay_s) / (2.0 * np.pi * self.freq_hz)
+        norm = np.exp(-tp / self.decay_s) * np.sin(2.0 * np.pi * self.freq_hz * tp)
+        return np.where(on, self.peak_mps2 / norm * np.exp(-d / self.decay_s) * np.sin(2.0 * np.pi * self.freq_hz * d), 0.0)
+
+
+class Trajectory(ABC):
+    """A probe pose as a function of time (s since the first packet)."""
+
+    duration_s: float
+
+    @abstractmethod
+    def pose(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(R_PB (..., 3, 3), M (..., 3) in m)`` at times ``t`` (...)."""
+
+    @abstractmethod
+    def truth(self, t: np.ndarray) -> dict[str, np.ndarray]:
+        """``alpha_rad``, ``omega_rad`` (unwrapped), ``axial_m``, ``on_pipe`` (bool)."""
+
+    def extra_accel(self, t: np.ndarray) -> np.ndarray | None:
+        """Acceleration in P (m/s^2, (..., 3)) not contained in the pose (impacts)."""
+        return None
+
+    def rolled(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Surface velocities at ``t`` for wheel encoders: speed of M along body x
+        (m/s), heading rate (rad/s) and on_pipe (bool).  Default: never on the pipe."""
+        z = np.zeros(np.shape(t))
+        return z, z, np.zeros(np.shape(t), dtype=bool)
+
+
+class PipeSurface:
+    """The resting pose on a cylinder, from the geometry module's forward model."""
+
+    def __init__(self, probe: Probe, pipe: Pipe) -> None:
+        self.probe = probe
+        self.pipe = pipe
+
+    def rest_pose(self, alpha: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """R_PB and M (with axial 0) of the probe resting at (alpha, omega), rad."""
+        return body_rotation(alpha, omega, self.probe, self.pipe), contacts(alpha, omega, self.probe, self.pipe).m
+
+    @property
+    def outer_radius_m(self) -> float:
+        return self.pipe.radius_m
+
+
+class PipeTrajectory(Trajectory):
+    """A probe on a pipe: heading, clock angle, axial position and lift as channels.
+
+    Args:
+        alpha, omega: heading and clock angle channels (rad; omega unwrapped).
+        axial: X position of M (m).
+        lift: height above the resting pose along the outward normal (m, >= 0).
+        surface: the resting-pose model (cylinder or an oval pipe).
+        impacts: taps added as acceleration.
+        duration_s: nominal length of the scenario (s).
+    """
+
+    def __init__(
+        self,
+        alpha: Channel,
+        omega: Channel,
+        axial: Channel,
+        lift: Channel,
+        surface: PipeSurface,
+        duration_s: float,
+        impacts: list[Impact] | None = None,
+    ) -> None:
+        self.alpha, self.omega, self.axial, self.lift = alpha, omega, axial, lift
+        self.surface = surface
+        self.duration_s = float(duration_s)
+        self.impacts = list(impacts or [])
+
+    def pose(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        a, w = self.alpha(t), self.omega(t)
+        r_pb, m = self.surface.rest_pose(a, w)
+        normal = np.stack([np.zeros_like(w), -np.sin(w), np.cos(w)], -1)
+        m = m + self.lift(t)[..., None] * normal
+        m[..., 0] += self.axial(t)
+        return r_pb, m
+
+    def truth(self, t: np.ndarray) -> dict[str, np.ndarray]:
+        return {
+            "alpha_rad": self.alpha(t),
+            "omega_rad": self.omega(t),
+            "axial_m": self.axial(t),
+            "on_pipe": self.lift(t) < ON_PIPE_LIFT_M,
+        }
+
+    def extra_accel(self, t: np.ndarray) -> np.ndarray | None:
+        if not self.impacts:
+            return None
+        t = np.asarray(t, dtype=float)
+        mag = sum(imp.accel(t) for imp in self.impacts)
+        w = self.omega(t)
+        normal = np.stack([np.zeros_like(w), -np.sin(w), np.cos(w)], -1)
+        return mag[..., None] * normal
+
+    def rolled(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Speed of M along the heading on the unrolled outer surface and heading rate."""
+        h = 1e-3
+        r = self.surface.outer_radius_m
+        a = self.alpha(t)
+        dx = (self.axial(t + h) - self.axial(t - h)) / (2 * h)
+        dw = (self.omega(t + h) - self.omega(t - h)) / (2 * h)
+        da = (self.alpha(t + h) - self.alpha(t - h)) / (2 * h)
+        # Unrolled velocity (dx, r dw); the heading's direction there is (cos a, -sin a).
+        v = dx * np.cos(a) - r * dw * np.sin(a)
+        return v, da, self.lift(t) < ON_PIPE_LIFT_M
+
+
+class Motion(NamedTuple):
+    """What one IMU experiences at its sample times (body frame B)."""
+
+    r_pb: np.ndarray  # (N, 3, 3)
+    position_m: np.ndarray  # (N, 3), sensor position in P
+    specific_force_b: np.ndarray  # (N, 3) m/s^2
+    rate_b: np.ndarray  # (N, 3) rad/s
+
+
+# Fourth-order central-difference weights at offsets -2h..2h.
+_D1 = np.array([1.0, -8.0, 0.0, 8.0, -1.0]) / 12.0
+_D2 = np.array([-1.0, 16.0, -30.0, 16.0, -1.0]) / 12.0
+
+
+def sensor_motion(
+    traj: Trajectory,
+    t: np.ndarray,
+    lever_m: np.ndarray,
+    pipe: Pipe,
+    g: float = STANDARD_GRAVITY,
+    h: float = 1e-3,
+) -> Motion:
+    """Specific force and angular rate in B at times ``t`` (N,) for an IMU at
+    ``lever_m`` (body frame, m) from M, on the (true) ``pipe`` (its incline sets gravity).
+    """
+    t = np.asarray(t, dtype=float).reshape(-1)
+    tt = t[:, None] + h * np.arange(-2, 3)[None, :]
+    r_pb, m = traj.pose(tt)  # (N,5,3,3), (N,5,3)
+    p = m + np.einsum("nkij,j->nki", r_pb, np.asarray(lever_m, dtype=float))
+    acc = np.einsum("k,nki->ni", _D2, p) / (h * h)
+    extra = traj.extra_accel(t)
+    if extra is not None:
+        acc = acc + extra
+    dr = np.einsum("k,nkij->nij", _D1, r_pb) / h
+    r0 = r_pb[:, 2]
+    # f_B = R^T (a - g_P), with -g_P the specific force at rest in P.
+    f_b = np.einsum("nji,nj->ni", r0, acc + pipe.specific_force_pipe(g))
+    # Omega_B = R^T dR/dt (skew); take the antisymmetric part for robustness.
+    w = np.einsum("nji,njk->nik", r0, dr)
+    rate = 0.5 * np.stack([w[:, 2, 1] - w[:, 1, 2], w[:, 0, 2] - w[:, 2, 0], w[:, 1, 0] - w[:, 0, 1]], -1)
+    return Motion(r0, p[:, 2], f_b, rate)

@@ -1,0 +1,445 @@
+"""The scenario library: named, documented, seeded simulations of the probe.
+
+Every scenario builds a trajectory (:mod:`sim.kinematics`), the scenario's
+events and faults, and the configuration a user would write for that probe
+(a TOML tree for :mod:`cpe_service.config`).  :func:`build` returns a
+:class:`Scenario`; :func:`sim.simulate` runs it.
+
+Parameters common to all scenarios (``simulate(name, **params)``):
+
+* ``ideal`` (False): an ideal sensor -- no noise, no offsets or scale errors
+  (raw values are still quantized to the range's LSB).
+* ``calibrated`` (True except ``calibration``): residual errors of a
+  calibrated unit (offsets ~3 mg); False draws a unit as delivered.
+* ``od_mm``, ``incline_deg`` (configured and true pipe), ``truth_incline_deg``
+  (the true incline when it differs from the configured one: an unmodelled
+  incline), ``ovality`` ((a - b)/r of an elliptical true pipe, contacts solved
+  numerically; the configuration still says round).
+* ``track_mm``, ``length_mm``, ``imu_lever_mm``, ``footprint_width_mm``: the probe.
+* ``accel_axis_error``: 1-sigma of every accel scale / cross-axis term (fraction).
+* ``odr_hz``, ``accel_range_g``, ``gyro_range_dps``, ``ticks_per_m``, ``slip``.
+* ``clock_start_s``: device clock at the first packet (e.g. 4294.0 to cross the uint32 wrap).
+* ``loop``: append a carry back to the start pose and repeat forever
+  (for the virtual device).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from cpe_service.errors import ConfigurationError
+from cpe_service.geometry import Pipe, Probe
+from cpe_service.mounts import parse_mount
+from drivers import protocol as proto
+
+from .encoders import AXIAL, LEFT, RIGHT, EncoderSpec
+from .kinematics import Channel, Impact, PipeSurface, PipeTrajectory, Trajectory
+from .sensor import CALIBRATED, UNCALIBRATED, SensorSpec, UnitErrors, draw_unit
+from .stream import DeviceSpec, FaultPlan
+
+#: Parameters every scenario accepts, with their defaults.
+COMMON: dict[str, Any] = {
+    "ideal": False,
+    "calibrated": True,
+    "od_mm": 507.0,
+    "incline_deg": 0.0,
+    "truth_incline_deg": None,
+    "ovality": 0.0,
+    "track_mm": 60.0,
+    "length_mm": 80.0,
+    "imu_lever_mm": (10.0, 0.0, 25.0),
+    "footprint_width_mm": 90.0,
+    "accel_axis_error": None,
+    "odr_hz": 200.0,
+    "accel_range_g": 4,
+    "gyro_range_dps": 250,
+    "ticks_per_m": 20000,
+    "slip": 0.0,
+    "clock_start_s": 5.0,
+    "s1_mount": "galperin-45-45",
+    "loop": False,
+    "probe_id": "cpe-sim",
+}
+
+_ACCEL_CODES = {2: 0x03, 4: 0x05, 8: 0x08, 16: 0x0C}
+_GYRO_CODES = {2000: 0, 1000: 1, 500: 2, 250: 3, 125: 4}
+
+
+@dataclass
+class Scenario:
+    """Everything :func:`sim.simulate` needs to produce a capture."""
+
+    name: str
+    trajectory: Trajectory
+    duration_s: float
+    config: dict[str, Any]
+    pipe_true: Pipe
+    lever_m: np.ndarray
+    units: dict[int, UnitErrors]
+    sensor_spec: SensorSpec
+    encoder_spec: EncoderSpec | None
+    device: DeviceSpec
+    events: list[tuple[float, int, int]] = field(default_factory=list)
+    faults: FaultPlan = field(default_factory=FaultPlan)
+    wheel_scales: dict[int, float] = field(default_factory=dict)
+    period_s: float | None = None
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------- script
+
+
+class Script:
+    """Builds a :class:`PipeTrajectory` move by move (degrees and mm at the edge).
+
+    Every move is a minimum-jerk step of the named channels from their current
+    value to the target, starting at the script's clock; ``hold`` just
+    advances the clock.
+    """
+
+    def __init__(self, alpha_deg: float, omega_deg: float, axial_mm: float = 0.0, lift_mm: float = 0.0) -> None:
+        self.ch = {
+            "alpha": Channel(math.radians(alpha_deg)),
+            "omega": Channel(math.radians(omega_deg)),
+            "axial": Channel(axial_mm * 1e-3),
+            "lift": Channel(lift_mm * 1e-3),
+        }
+        self.t = 0.0
+        self.events: list[tuple[float, int, int]] = []
+        self.impacts: list[Impact] = []
+
+    def value(self, name: str) -> float:
+        return self.ch[name].end_value()
+
+    def hold(self, dt: float) -> "Script":
+        self.t += dt
+        return self
+
+    def move(self, dt: float, at: float | None = None, **targets_deg_mm: float) -> "Script":
+        """Move channels to absolute targets (alpha_deg, omega_deg, axial_mm, lift_mm)
+        over ``dt`` seconds, starting at ``at`` (default: now); the clock advances."""
+        t0 = self.t if at is None else at
+        for key, target in targets_deg_mm.items():
+            name, unit = key.rsplit("_", 1)
+            si = math.radians(target) if unit == "deg" else target * 1e-3
+            self.ch[name].add_step(t0, dt, si - self.ch[name].end_value())
+        self.t = max(self.t, t0 + dt)
+        return self
+
+    def carry(self, dt: float, height_mm: float = 60.0, **targets) -> "Script":
+        """Lift the probe, carry it to a new pose and put it down, in ``dt`` s."""
+        t0 = self.t
+        self.move(0.3 * dt, at=t0, lift_mm=height_mm)
+        self.move(0.6 * dt, at=t0 + 0.2 * dt, **targets)
+        self.move(0.3 * dt, at=t0 + 0.7 * dt, lift_mm=0.0)
+        self.t = t0 + dt
+        return self
+
+    def event(self, code: int, value: int = 0, at: float | None = None) -> "Script":
+        self.events.append((self.t if at is None else at, code, value))
+        return self
+
+    def wobble(self, name: str, amp: float, freq_hz: float, t_on: float, t_off: float, phase: float = 0.0, ramp_s: float = 0.5) -> "Script":
+        """Add a windowed sinusoid (amp in deg or mm by channel) to a channel."""
+        si = math.radians(amp) if name in ("alpha", "omega") else amp * 1e-3
+        self.ch[name].add_wave(si, freq_hz, phase, t_on, t_off, ramp_s)
+        return self
+
+    def close_loop(self, dt: float = 4.0) -> float:
+        """Carry back to the start pose; returns the loop period (s)."""
+        start = {f"{k}_{'deg' if k in ('alpha', 'omega') else 'mm'}": (math.degrees(c.start) if k in ("alpha", "omega") else c.start * 1e3)
+                 for k, c in self.ch.items() if k != "lift"}
+        self.hold(0.5)
+        self.carry(dt, **start)
+        self.hold(0.5)
+        return self.t
+
+    def trajectory(self, surface: PipeSurface, duration_s: float) -> PipeTrajectory:
+        c = self.ch
+        return PipeTrajectory(c["alpha"], c["omega"], c["axial"], c["lift"], surface, duration_s, self.impacts)
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def _probe_pipe(p: dict[str, Any]) -> tuple[Probe, Pipe, Pipe]:
+    probe = Probe.from_mm(p["track_mm"], p["length_mm"])
+    pipe_cfg = Pipe.from_mm(p["od_mm"], p["incline_deg"])
+    true_incl = p["incline_deg"] if p["truth_incline_deg"] is None else p["truth_incline_deg"]
+    pipe_true = Pipe.from_mm(p["od_mm"], true_incl)
+    return probe, pipe_cfg, pipe_true
+
+
+def _surface(p: dict[str, Any], probe: Probe, pipe_true: Pipe) -> PipeSurface:
+    if p["ovality"]:
+        from .oval import OvalSurface
+
+        return OvalSurface(probe, pipe_true, float(p["ovality"]))
+    return PipeSurface(probe, pipe_true)
+
+
+def _config(p: dict[str, Any], mounts: dict[str, Any]) -> dict[str, Any]:
+    return {
+        "probe": {
+            "id": p["probe_id"],
+            "track_mm": float(p["track_mm"]),
+            "length_mm": float(p["length_mm"]),
+            "imu_lever_mm": [float(v) for v in p["imu_lever_mm"]],
+            "footprint_width_mm": float(p["footprint_width_mm"]),
+            "footprint_offset_mm": [0.0, 0.0],
+            "heading_hint_deg": 0.0,
+        },
+        "pipe": {"od_mm": float(p["od_mm"]), "incline_deg": float(p["incline_deg"])},
+        "device": {"url": "file:capture.bin"},
+        "sensors": {"s0": {"mount": mounts["s0"]}, "s1": {"mount": mounts["s1"]}},
+    }
+
+
+def _sensor_spec(p: dict[str, Any]) -> SensorSpec:
+    try:
+        ar = _ACCEL_CODES[int(p["accel_range_g"])]
+        gr = _GYRO_CODES[int(p["gyro_range_dps"])]
+    except KeyError as exc:
+        raise ConfigurationError(
+            f"accel_range_g must be one of {sorted(_ACCEL_CODES)} and gyro_range_dps one of {sorted(_GYRO_CODES)}"
+        ) from exc
+    if not p["odr_hz"] > 0:
+        raise ConfigurationError(f"odr_hz must be > 0, got {p['odr_hz']}")
+    return SensorSpec(odr_hz=float(p["odr_hz"]), accel_range=ar, gyro_range=gr)
+
+
+def _units(p: dict[str, Any], seed: int, mounts: dict[str, Any], grade=None) -> dict[int, UnitErrors]:
+    if p["ideal"]:
+        grade = None
+    elif grade is None:
+        grade = CALIBRATED if p["calibrated"] else UNCALIBRATED
+    rng = np.random.default_rng([seed, 7001])
+    return {
+        i: draw_unit(rng, parse_mount(mounts[f"s{i}"]), grade, accel_axis_error=p["accel_axis_error"])
+        for i in (0, 1)
+    }
+
+
+def _wheel_scales(seed: int, spec: EncoderSpec | None, ideal: bool) -> dict[int, float]:
+    if spec is None:
+        return {}
+    rng = np.random.default_rng([seed, 7002])
+    return {ch: 1.0 if ideal else float(1.0 + rng.normal(0.0, spec.scale_sigma)) for ch in spec.channels}
+
+
+def _finish(
+    name: str,
+    p: dict[str, Any],
+    seed: int,
+    script: Script,
+    duration_s: float,
+    *,
+    encoder: EncoderSpec | None,
+    faults: FaultPlan = FaultPlan(),
+    meta: dict[str, Any] | None = None,
+    grade=None,
+    mounts_true: dict[str, Any] | None = None,
+) -> Scenario:
+    probe, _pipe_cfg, pipe_true = _probe_pipe(p)
+    mounts = {"s0": "identity", "s1": p["s1_mount"]}
+    period = None
+    if p["loop"]:
+        script.t = max(script.t, duration_s)
+        period = script.close_loop()
+    script.event(proto.EVENT_SCAN_STOP, 1, at=max(0.03, (period or duration_s) - 0.1))
+    script.events.sort()
+    traj = script.trajectory(_surface(p, probe, pipe_true), period or duration_s)
+    units = _units(p, seed, mounts_true or mounts, grade)
+    meta = dict(meta or {})
+    if period is not None:
+        meta["period_s"] = period
+    return Scenario(
+        name=name,
+        trajectory=traj,
+        duration_s=duration_s,
+        config=_config(p, mounts),
+        pipe_true=pipe_true,
+        lever_m=np.asarray(p["imu_lever_mm"], dtype=float) * 1e-3,
+        units=units,
+        sensor_spec=_sensor_spec(p),
+        encoder_spec=encoder,
+        device=DeviceSpec(t0_s=float(p["clock_start_s"])),
+        events=script.events,
+        faults=faults,
+        wheel_scales=_wheel_scales(seed, encoder, p["ideal"]),
+        period_s=period,
+        meta=meta,
+    )
+
+
+def _axial_encoder(p: dict[str, Any]) -> EncoderSpec:
+    return EncoderSpec(ticks_per_m=int(p["ticks_per_m"]), channels=(AXIAL,), slip=float(p["slip"]))
+
+
+def _start(script: Script) -> Script:
+    script.event(proto.EVENT_SCAN_START, 1, at=0.02)
+    return script
+
+
+# --------------------------------------------------------------------------- scenarios
+
+_REGISTRY: dict[str, tuple[str, dict[str, Any], Callable[..., Scenario]]] = {}
+
+
+def scenario(name: str, description: str, **defaults: Any):
+    """Register a scenario builder ``f(name, params, seed, duration_s) -> Scenario``."""
+
+    def deco(fn):
+        _REGISTRY[name] = (description, defaults, fn)
+        return fn
+
+    return deco
+
+
+STATIC_POSES = [(0, 120), (0, 45), (0, 300), (45, 90), (-45, 200), (90, 30), (0, 180), (-90, 260), (30, 330), (150, 100),
+                (-120, 150), (0, 0)]
+
+
+@scenario("static", "placements held still 4 s each at various (alpha, omega), carried between (thesis ch. 5)",
+          hold_s=4.0, carry_s=2.5)
+def _static(name, p, seed, duration_s):
+    duration_s = duration_s or 30.0
+    a0, w0 = STATIC_POSES[0]
+    s = _start(Script(a0, w0))
+    placements = [{"t_from_s": 0.0, "alpha_deg": a0, "omega_deg": w0}]
+    s.hold(p["hold_s"])
+    i = 1
+    while s.t + p["carry_s"] + 1.0 < duration_s:
+        a, w = STATIC_POSES[i % len(STATIC_POSES)]
+        # carry the short way round in omega
+        w_now = math.degrees(s.value("omega"))
+        w_to = w_now + ((w - w_now + 180.0) % 360.0 - 180.0)
+        s.carry(p["carry_s"], alpha_deg=a, omega_deg=w_to)
+        placements[-1]["t_to_s"] = s.t - p["carry_s"]
+        placements.append({"t_from_s": s.t, "alpha_deg": a, "omega_deg": w % 360.0})
+        s.hold(p["hold_s"])
+        i += 1
+    placements[-1]["t_to_s"] = duration_s
+    return _finish(name, p, seed, s, duration_s, encoder=_axial_encoder(p), meta={"placements": placements})
+
+
+@scenario(
+    "axial-tracks",
+    "Spyne-style serpentine axial scans with corkscrew drift, one under-lapped pair of tracks (truth layout in meta)",
+    n_tracks=None, track_length_mm=400.0, scan_s=6.0, overlap_mm=15.0, gap_mm=10.0, underlap_after=None,
+    omega_start_deg=60.0, drift_deg_per_m=(1.5, 4.0),
+)
+def _axial_tracks(name, p, seed, duration_s):
+    rng = np.random.default_rng([seed, 7003])
+    r_mm = 0.5 * p["od_mm"]
+    length_m = p["track_length_mm"] * 1e-3
+    w_mm = p["footprint_width_mm"]
+    step_s, settle_s = 1.5, 1.0
+    per_track = p["scan_s"] + settle_s + step_s + 0.5
+    n = p["n_tracks"]
+    if n is None:
+        n = 4 if duration_s is None else max(2, int((duration_s - 3.5 + step_s + 0.5) // per_track))
+    n = int(n)
+    if n < 2:
+        raise ConfigurationError("axial-tracks needs n_tracks >= 2")
+    under = int(p["underlap_after"]) if p["underlap_after"] is not None else (n - 1) // 2
+    lo, hi = p["drift_deg_per_m"]
+    drift = rng.uniform(lo, hi, n)  # deg/m, same sense: a corkscrew
+    # Track k: omega_k(x) = c_k + drift_k x (deg, x in m); footprint arc extent W / cos(path angle).
+    theta = np.arctan(r_mm * 1e-3 * np.radians(drift))
+    half_w = 0.5 * w_mm / np.cos(theta)
+    c = np.empty(n)
+    c[0] = p["omega_start_deg"]
+    overlaps = [None]
+    for k in range(1, n):
+        target = -p["gap_mm"] if k - 1 == under else p["overlap_mm"]
+        # overlap(x) = half_w[k-1] + half_w[k] - r * (omega_k(x) - omega_{k-1}(x)) in mm, min over x in [0, L]
+        dd = drift[k] - drift[k - 1]
+        worst_x = length_m if dd > 0 else 0.0
+        sep_mm = half_w[k - 1] + half_w[k] - target
+        c[k] = c[k - 1] + math.degrees(sep_mm / r_mm) - dd * worst_x
+        overlaps.append(float(target))
+    alpha = -np.degrees(theta)  # heading along the helix
+    s = _start(Script(alpha[0], c[0]))
+    s.hold(2.0)
+    tracks = []
+    x_end = 0.0
+    for k in range(n):
+        x0 = x_end
+        x1 = length_m if x0 == 0.0 else 0.0
+        if k > 0:
+            s.move(step_s, alpha_deg=alpha[k], omega_deg=c[k] + drift[k] * x0)
+            s.hold(0.5)
+            s.event(proto.EVENT_INDEX, 1)
+        t_from = s.t
+        s.move(p["scan_s"], axial_mm=x1 * 1e3, omega_deg=c[k] + drift[k] * x1)
+        s.wobble("alpha", 0.5, 0.4 + 0.1 * k, t_from, s.t, phase=float(rng.uniform(0, 2 * np.pi)))
+        tracks.append({
+            "index": k,
+            "t_from_s": t_from,
+            "t_to_s": s.t,
+            "axial_min_mm": 0.0,
+            "axial_max_mm": length_m * 1e3,
+            "direction": 1 if x1 > x0 else -1,
+            "omega_at_axial_min_deg": float(c[k] % 360.0),
+            "omega_at_axial_max_deg": float((c[k] + drift[k] * length_m) % 360.0),
+            "omega_min_deg": float(c[k] - math.degrees(half_w[k] / r_mm) + min(0.0, drift[k] * length_m)) % 360.0,
+            "omega_max_deg": float(c[k] + math.degrees(half_w[k] / r_mm) + max(0.0, drift[k] * length_m)) % 360.0,
+            "drift_deg_per_m": float(drift[k]),
+            "heading_deg": float(alpha[k]),
+            "overlap_prev_mm": overlaps[k],
+        })
+        s.hold(settle_s)
+        x_end = x1
+    total = duration_s or (s.t + 0.5)
+    gap_x = length_m * 1e3 if drift[under + 1] - drift[under] > 0 else 0.0
+    meta = {
+        "tracks": tracks,
+        "footprint_width_mm": w_mm,
+        "underlapped_pair": [under, under + 1],
+        "gap_mm": float(p["gap_mm"]),
+        "gap_at_axial_mm": gap_x,
+        "drift_deg_per_m": [float(d) for d in drift],
+        "overlap_mm": float(p["overlap_mm"]),
+    }
+    return _finish(name, p, seed, s, total, encoder=_axial_encoder(p), meta=meta)
+
+
+# --------------------------------------------------------------------------- API
+
+
+def names() -> dict[str, str]:
+    """Scenario name -> one-line description."""
+    return {k: v[0] for k, v in _REGISTRY.items()}
+
+
+def build(name: str, seed: int = 0, duration_s: float | None = None, **params: Any) -> Scenario:
+    """Build a scenario by name with parameter overrides.
+
+    Raises:
+        ConfigurationError: unknown scenario or parameter, or a bad value.
+    """
+    if name not in _REGISTRY:
+        raise ConfigurationError(f"unknown scenario {name!r}; choose one of: {', '.join(_REGISTRY)}")
+    _, defaults, fn = _REGISTRY[name]
+    known = {**COMMON, **defaults}
+    unknown = sorted(set(params) - set(known))
+    if unknown:
+        raise ConfigurationError(
+            f"unknown parameter{'s' if len(unknown) > 1 else ''} {', '.join(unknown)} for scenario {name!r}; "
+            f"known: {', '.join(sorted(known))}"
+        )
+    if duration_s is not None and not duration_s > 0:
+        raise ConfigurationError(f"duration must be > 0 s, got {duration_s}")
+    if not isinstance(seed, (int, np.integer)) or seed < 0:
+        raise ConfigurationError(f"seed must be a non-negative integer, got {seed!r}")
+    p = {**known, **params}
+    return fn(name, p, int(seed), duration_s)
+
+
+__all__ = ["Scenario", "Script", "build", "names", "COMMON", "scenario"]
