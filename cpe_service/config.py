@@ -58,6 +58,18 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "gyro_noise_dps": 0.1,
         "gate_sigma": 4.0,
         "lost_after_s": 2.0,
+        # estimation (issue 5): see cpe_service/estimation/estimator.py
+        "accel_bias_std_mps2": 0.03,  # residual accelerometer offset after calibration (1-sigma per axis), sets the sigma floor
+        "gyro_bias_std_dps": 0.5,  # gyro bias uncertainty until learnt at rest
+        "motion_noise_mps2_per_radps": 0.1,  # extra accel noise per rad/s of body rotation
+        "off_model_deg": 5.0,  # body rotation the pipe model cannot make -> lifted (without a contact switch)
+        "settle_s": 0.2,  # calm time before (re)acquiring after a lift
+        "acquire_std_deg": 0.5,  # extra 1-sigma at acquisition
+        "reacquire_after_s": 0.5,  # updates rejected this long while still -> re-acquire
+        "silent_after_s": 0.2,  # a sensor sending nothing this long is a fault
+        "stuck_after_s": 0.5,  # raw readings unchanged this long is a fault
+        "sensor_back_after_s": 0.5,  # good data this long clears a fault
+        "lost_std_deg": 5.0,  # omega 1-sigma above this -> quality lost
     },
     "coverage": {
         "cell_mm": 5.0,
