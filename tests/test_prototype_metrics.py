@@ -77,3 +77,23 @@ def test_lost_and_poles_split():
 def test_table_formats():
     text = bc.table(["name", "x"], [["a", 1.234], ["bb", float("nan")]])
     assert text.splitlines()[2] == "a     1.23" and text.splitlines()[3] == "bb       -"
+
+
+def test_axis_error_injection_through_the_calibration_keys():
+    import error_analysis as ea
+
+    from cpe_service.config import config_from_dict
+
+    m0 = np.array([[1.01, 0.002, 0.0], [0.002, 0.99, 0.001], [0.0, 0.001, 1.0]])
+    tree = {"sensors": {"s0": {"accel_matrix": m0.tolist(), "accel_bias_mps2": [0.1, -0.2, 0.05]}}}
+    raw = np.array([1.0, 2.0, 9.5])
+    base = config_from_dict(tree).sensors["s0"]
+    ref = base.accel_matrix @ (raw - base.accel_bias_mps2)
+    for axis in range(3):
+        s = config_from_dict(ea.with_axis_error(tree, "s0", axis, "bias", 0.01, 9.80665)).sensors["s0"]
+        diff = s.accel_matrix @ (raw - s.accel_bias_mps2) - ref
+        assert np.allclose(diff, np.eye(3)[axis] * 0.0980665)
+        s = config_from_dict(ea.with_axis_error(tree, "s0", axis, "scale", 0.02, 9.80665)).sensors["s0"]
+        got = s.accel_matrix @ (raw - s.accel_bias_mps2)
+        assert np.allclose(got, ref * (1 + 0.02 * np.eye(3)[axis]))
+    assert tree["sensors"]["s0"]["accel_bias_mps2"] == [0.1, -0.2, 0.05]  # the input is not changed
