@@ -273,44 +273,117 @@ def specific_force_jacobian(
         f_B (..., 3) and J (..., 3, 2) with ``J[..., :, 0] = df/dalpha`` and
         ``J[..., :, 1] = df/domega`` (m/s^2 per rad).  For a sensor with mount
         R_BS the reading is ``f_B @ R_BS`` and its Jacobian ``R_BS^T @ J``.
+    Raises:
+        GeometryError: the probe cannot rest on three contacts at some pose.
     """
     a, w = _as_angles(alpha, omega)
-    top = _top(a, probe, pipe)
-    r = pipe.radius_m
-    h = 0.5 * probe.track_m
-    l = probe.length_m
-    ca, sa = np.cos(a), np.sin(a)
-    # Differentiate the construction of _top along alpha.
-    z_d, t = top.z_d, top.t
-    big_a = ca * ca
-    k = (l * sa) ** 2 - (h * ca) ** 2
-    d_a = -2.0 * ca * sa
-    d_k = 2.0 * ca * sa * (l * l + h * h)
-    d_zd = h * h * ca * sa / z_d
-    disc = z_d * z_d - big_a * k
-    sq = np.sqrt(disc)
-    d_disc = 2.0 * z_d * d_zd - d_a * k - big_a * d_k
-    d_sq = d_disc / (2.0 * sq)
+    _top(a, probe, pipe)  # raises GeometryError with the reason
+    f_b, jac, _ = reading_and_jacobian(a, w, probe, pipe, g)
+    return f_b, jac
+
+
+def _kernel(ca, sa, cw, sw, r, h, l, g0, gc, sqrt, where):
+    """Reading and exact Jacobian, component by component.
+
+    Written once for numpy arrays (``sqrt=np.sqrt, where=np.where``) and for
+    Python floats (``math.sqrt`` and a conditional), so that the inverse
+    model's single-reading path runs without numpy overhead on the same
+    equations.  Returns ``(fx, fy, fz, dfx/da, dfy/da, dfz/da, dfx/dw, dfy/dw,
+    dfz/dw, valid)``; where ``valid`` is False the values are finite but
+    meaningless.
+    """
+    c2 = ca * ca
+    s2 = sa * sa
+    cs = ca * sa
+    # (h cos a)^2 + z_D^2 = r^2
+    zd2 = r * r - (h * h) * c2
+    # cos^2(a) t^2 + 2 z_D t + K = 0,  K = l^2 sin^2 a - h^2 cos^2 a
+    k = (l * l) * s2 - (h * h) * c2
+    valid = zd2 > 0.0
+    z_d = sqrt(where(valid, zd2, r * r))
+    disc = zd2 - c2 * k
+    valid = valid & (disc > 0.0)
+    sq = sqrt(where(valid, disc, 1.0))
     n = z_d + sq
-    d_t = (-d_k * n + k * (d_zd + d_sq)) / (n * n)
+    # stable root nearest zero pitch: t = -K / (z_D + sqrt(disc)); pitch sin = q = t / l
+    t = -k / n
     q = t / l
-    d_q = d_t / l
-    p = np.sqrt(1.0 - q * q)
+    valid = valid & (abs(q) < 1.0)
+    q = where(valid, q, 0.0)
+    p = sqrt(1.0 - q * q)
+    # derivatives along alpha
+    d_k = 2.0 * cs * (l * l + h * h)
+    d_zd = (h * h) * cs / z_d
+    d_disc = 2.0 * z_d * d_zd + 2.0 * cs * k - c2 * d_k
+    d_sq = d_disc / (2.0 * sq)
+    d_t = (-d_k * n + k * (d_zd + d_sq)) / (n * n)
+    d_q = where(valid, d_t / l, 0.0)
     d_p = -q * d_q / p
-    dx = np.stack([d_p * ca - p * sa, d_p * sa + p * ca, d_q], -1)
-    dy = np.stack([-ca, -sa, np.zeros_like(a)], -1)
-    dz = np.cross(dx, top.y) + np.cross(top.x, dy)
-    # g_top = Rx(omega)^T f_P ; f_B = R0^T g_top
-    f_p = pipe.specific_force_pipe(g)
-    cw, sw = np.cos(w), np.sin(w)
-    g_top = np.stack([np.full_like(w, f_p[0]), cw * f_p[1] + sw * f_p[2], -sw * f_p[1] + cw * f_p[2]], -1)
-    dg_top = np.stack([np.zeros_like(w), -sw * f_p[1] + cw * f_p[2], -cw * f_p[1] - sw * f_p[2]], -1)
-    dot = lambda u, v: np.sum(u * v, -1)  # noqa: E731
-    f_b = np.stack([dot(top.x, g_top), dot(top.y, g_top), dot(top.z, g_top)], -1)
-    df_da = np.stack([dot(dx, g_top), dot(dy, g_top), dot(dz, g_top)], -1)
-    df_dw = np.stack([dot(top.x, dg_top), dot(top.y, dg_top), dot(top.z, dg_top)], -1)
-    del r
-    return f_b, np.stack([df_da, df_dw], -1)
+    # G = Rx(omega)^T f_P = (g0, gc sw, gc cw)
+    g1 = gc * sw
+    g2 = gc * cw
+    big_h = ca * g0 + sa * g1
+    big_v = -sa * g0 + ca * g1
+    return (
+        p * big_h + q * g2,
+        big_v,
+        p * g2 - q * big_h,
+        # d/dalpha: dH = V, dV = -H
+        d_p * big_h + p * big_v + d_q * g2,
+        -big_h,
+        d_p * g2 - d_q * big_h - q * big_v,
+        # d/domega: dG1 = G2, dG2 = -G1, so dH = sa G2, dV = ca G2
+        p * sa * g2 - q * g1,
+        ca * g2,
+        -p * g1 - q * sa * g2,
+        valid,
+    )
+
+
+def _kernel_constants(probe: Probe, pipe: Pipe, g: float) -> tuple[float, float, float, float, float]:
+    """(r, b/2, l, g sin(incline), g cos(incline)) for :func:`_kernel`."""
+    return (
+        pipe.radius_m,
+        0.5 * probe.track_m,
+        probe.length_m,
+        g * float(np.sin(pipe.incline_rad)),
+        g * float(np.cos(pipe.incline_rad)),
+    )
+
+
+def reading_and_jacobian(
+    alpha, omega, probe: Probe, pipe: Pipe, g: float = STANDARD_GRAVITY
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Body-frame reading, its exact Jacobian and a validity mask, without raising.
+
+    The solver's kernel (``cpe_service.inverse``): the same quantities as
+    :func:`specific_force_jacobian`, written out component by component (no
+    stacking of rotation matrices) so that it is cheap on small and large
+    arrays alike.  Poses where the probe cannot rest on three contacts are
+    flagged False in ``valid``; their reading and Jacobian are finite but
+    meaningless.
+
+    With the body axes at the top ``x = (p ca, p sa, q)``, ``y = (-sa, ca, 0)``,
+    ``z = x X y = (-q ca, -q sa, p)`` and the specific force turned to the top
+    ``G = Rx(omega)^T f_P = g (si, ci sw, ci cw)``, writing
+    ``H = ca G0 + sa G1`` and ``V = -sa G0 + ca G1``:
+    ``f_B = (p H + q G2, V, -q H + p G2)``.
+
+    Returns:
+        f_B (..., 3) m/s^2, J (..., 3, 2) m/s^2 per rad (columns d/dalpha,
+        d/domega), valid (...) bool.
+    """
+    a = np.asarray(alpha, dtype=float)
+    w = np.asarray(omega, dtype=float)
+    shape = np.broadcast_shapes(a.shape, w.shape)
+    out = _kernel(np.cos(a), np.sin(a), np.cos(w), np.sin(w), *_kernel_constants(probe, pipe, g), np.sqrt, np.where)
+    f_b = np.empty(shape + (3,))
+    jac = np.empty(shape + (3, 2))
+    for i in range(3):
+        f_b[..., i] = out[i]
+        jac[..., i, 0] = out[3 + i]
+        jac[..., i, 1] = out[6 + i]
+    return f_b, jac, np.broadcast_to(out[9], shape)
 
 
 def wrap_omega_deg(omega_deg):

@@ -1,0 +1,620 @@
+"""Inverse model: heading alpha and clock angle omega from accelerometer readings at rest.
+
+The thesis's Inverse Model (ch. 4) in the product's conventions
+(``CONVENTIONS.md``):
+
+1. **Analytical approximation** (thesis eqs 4.2-4.3, small-probe limit).  A
+   small probe reads ``g (sin a sin w, cos a sin w, cos w)`` on a level pipe,
+   so ``w = atan2(hypot(fx, fy), fz)`` and ``a = atan2(fx, fy)``.  On a pipe
+   inclined by ``i`` the reading turned back by the heading is
+   ``Rz(a) f_B = g (sin i, cos i sin w, cos i cos w)``, which gives
+   ``cos w = fz / (g cos i)`` and ``a = atan2(cos i sin w, sin i) - atan2(fy, fx)``
+   for either sign of ``sin w``.
+2. **Refinement** on the exact forward model
+   (:func:`cpe_service.geometry.reading_and_jacobian`, exact analytic
+   Jacobian, never finite differences): a damped Gauss-Newton
+   (Levenberg-Marquardt) on the two unknowns, vectorized over readings and
+   start points (``method="gn"``, the default), or
+   ``scipy.optimize.least_squares(method="lm")`` with the same Jacobian mapped
+   through the mounts (``method="lm"``, one reading at a time).
+3. **Side of the pipe.**  On a level pipe (a, w) and (a + 180 deg, 360 deg - w)
+   give identical readings; at 12:00 and 6:00 also (-a, w).  Several start
+   points are refined (both signs of ``sin w`` and their mirror images
+   (-a, -w)); among the solutions whose chi-square is within
+   :data:`SIDE_CHI2` of the best, the one nearest the ``prior`` pose, or else
+   with the heading nearest ``heading_hint``, is returned.
+
+Least squares over k sensors.  Sensor i reads ``y_i = R_i^T f_B`` (``R_i`` =
+R_BS), so ``sum_i |R_i^T f_B - y_i|^2 / s_i^2 = W |f_B - b|^2 + const`` with
+``W = sum 1/s_i^2`` and ``b`` the weighted mean of the body-frame readings
+``R_i y_i``: the fast path solves that 3-residual problem, which has exactly
+the same minimiser and normal matrix as the stacked 3k-residual problem.
+
+Covariance: ``cov = (W J^T J + I / VAR_MAX)^-1`` (rad^2) with J the Jacobian
+of f_B at the solution; the tiny regulariser ``1/VAR_MAX`` (VAR_MAX = pi^2/3,
+the variance of a heading uniform on the circle) keeps it finite where the
+heading is unobservable (exactly 12:00 or 6:00 for a small probe), so
+``alpha_std`` grows there instead of becoming NaN.
+
+SI units throughout: rad, m/s^2.  Depends on numpy; scipy only for
+``method="lm"`` (imported there).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from .errors import EstimationError, GeometryError
+from .geometry import STANDARD_GRAVITY, Pipe, Probe, _kernel, _kernel_constants, contacts, reading_and_jacobian
+
+DEFAULT_SIGMA = 0.02
+"""Per-axis accelerometer noise (1-sigma, m/s^2) assumed when none is given."""
+
+MAGNITUDE_TOL = 0.1
+"""A reading whose magnitude differs from g by more than this fraction of g is
+rejected (the probe is moving or a sensor is faulty)."""
+
+SIDE_CHI2 = 9.0
+"""Solutions within this chi-square of the best fit are indistinguishable from
+gravity alone; the heading hint (or the prior) chooses among them."""
+
+VAR_MAX = np.pi**2 / 3.0
+"""rad^2: variance of an angle uniform on the circle, caps the covariance."""
+
+MAX_ITER = 60
+STEP_TOL = 1e-13
+"""rad: the iteration stops when a step is smaller than this."""
+
+
+class InverseResult(NamedTuple):
+    """Pose from readings.
+
+    For :func:`solve` the fields are scalars (cov a 2 x 2 array); for
+    :func:`solve_batch` arrays of shape (N,) (cov (N, 2, 2)).
+
+    Attributes:
+        alpha_rad: heading in (-pi, pi].
+        omega_rad: clock angle in [0, 2 pi).
+        cov: covariance of (alpha, omega), rad^2.
+        residual: norm of the stacked residual (model - readings), m/s^2.
+        iterations: iterations used by the chosen start point.
+        ok: the reading was usable and the solver converged (always True for
+            :func:`solve`, which raises instead).
+    """
+
+    alpha_rad: Any
+    omega_rad: Any
+    cov: np.ndarray
+    residual: Any
+    iterations: Any
+    ok: Any = True
+
+    @property
+    def alpha_std_rad(self):
+        return np.sqrt(self.cov[..., 0, 0])
+
+    @property
+    def omega_std_rad(self):
+        return np.sqrt(self.cov[..., 1, 1])
+
+
+def _wrap_alpha(a: np.ndarray) -> np.ndarray:
+    """(-pi, pi]"""
+    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+
+
+def _wrap_omega(w: np.ndarray) -> np.ndarray:
+    """[0, 2 pi)"""
+    w = np.mod(w, 2.0 * np.pi)
+    return np.where(w >= 2.0 * np.pi - 1e-13, 0.0, w)
+
+
+def _as_mounts(mounts, k: int) -> np.ndarray:
+    """(k, 3, 3) R_BS from None (identity), one 3x3 matrix or a sequence of k."""
+    if mounts is None:
+        return np.broadcast_to(np.eye(3), (k, 3, 3))
+    m = np.asarray(mounts, dtype=float)
+    if m.shape == (3, 3):
+        m = np.broadcast_to(m, (k, 3, 3))
+    if m.shape != (k, 3, 3):
+        raise ValueError(f"mounts must be one 3x3 R_BS or {k} of them (one per sensor), got shape {m.shape}")
+    err = np.abs(np.einsum("kji,kjl->kil", m, m) - np.eye(3)).max()
+    if err > 1e-6 or np.any(np.linalg.det(m) < 0):
+        raise ValueError("mounts must be rotation matrices (R^T R = I, det = +1)")
+    return m
+
+
+def _as_sigma(sigma, k: int) -> np.ndarray:
+    s = np.broadcast_to(np.asarray(DEFAULT_SIGMA if sigma is None else sigma, dtype=float), (k,))
+    if not np.all(np.isfinite(s)) or np.any(s <= 0):
+        raise ValueError(f"sigma must be > 0 m/s^2, got {sigma!r}")
+    return s
+
+
+def _body_target(readings: np.ndarray, mounts: np.ndarray, sigma: np.ndarray) -> tuple[np.ndarray, float]:
+    """Weighted mean body-frame reading b (..., 3) and total weight W (1/(m/s^2)^2)."""
+    weights = 1.0 / sigma**2
+    body = np.einsum("kij,...kj->...ki", mounts, readings)  # f_B = R_BS f_S
+    return np.einsum("k,...ki->...i", weights, body) / weights.sum(), float(weights.sum())
+
+
+def approximate(body: np.ndarray, pipe: Pipe, g: float = STANDARD_GRAVITY) -> tuple[np.ndarray, np.ndarray]:
+    """Analytical approximation (thesis eqs 4.2-4.3 in our conventions).
+
+    Args:
+        body: body-frame readings (..., 3), m/s^2.
+    Returns:
+        alpha, omega (rad), each (..., 2): the two signs of ``sin omega``
+        (the first with ``sin omega >= 0``).
+    """
+    fx, fy, fz = body[..., 0], body[..., 1], body[..., 2]
+    si, ci = np.sin(pipe.incline_rad), np.cos(pipe.incline_rad)
+    norm = np.sqrt(fx * fx + fy * fy + fz * fz)
+    scale = np.where(norm > 0, norm, g) * ci
+    cw = np.clip(fz / scale, -1.0, 1.0)
+    sw = np.sqrt(1.0 - cw * cw)
+    psi = np.arctan2(fy, fx)
+    alpha = np.stack([np.arctan2(ci * sw, si) - psi, np.arctan2(-ci * sw, si) - psi], -1)
+    omega = np.stack([np.arctan2(sw, cw), np.arctan2(-sw, cw)], -1)
+    return alpha, omega
+
+
+def _feasible_alpha(probe: Probe, pipe: Pipe) -> np.ndarray:
+    """Headings (rad, a grid of 720) where the probe can rest; GeometryError if none."""
+    grid = np.linspace(-np.pi, np.pi, 720, endpoint=False)
+    _, _, valid = reading_and_jacobian(grid, 0.0, probe, pipe)
+    if not np.any(valid):
+        contacts(grid, 0.0, probe, pipe)  # raises GeometryError naming the reason
+        raise GeometryError("the probe cannot rest on three contacts on this pipe at any heading")
+    return grid[valid]
+
+
+def _gauss_newton(
+    alpha: np.ndarray,
+    omega: np.ndarray,
+    target: np.ndarray,
+    used: np.ndarray,
+    probe: Probe,
+    pipe: Pipe,
+    g: float,
+    max_iter: int,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Damped Gauss-Newton (Levenberg-Marquardt) on |f_B(a, w) - target|^2, vectorized.
+
+    Args:
+        alpha, omega: start points (M,) rad; target (M, 3) m/s^2; used (M,)
+            bool: the start points to refine (the others are left alone).
+    Returns:
+        alpha, omega, cost (M,) (m/s^2)^2, J (M, 3, 2) at the solution,
+        iterations (M,), converged (M,) bool.  Starts where the probe cannot
+        rest get cost inf and converged False.
+    """
+    a = alpha.astype(float).copy()
+    w = omega.astype(float).copy()
+    f, jac, valid = reading_and_jacobian(a, w, probe, pipe, g)
+    r = f - target
+    valid = valid & used
+    cost = np.where(valid, np.einsum("mi,mi->m", r, r), np.inf)
+    lam = np.full(a.shape, 1e-6)
+    iters = np.zeros(a.shape, dtype=int)
+    done = ~valid
+    converged = np.zeros(a.shape, dtype=bool)
+    floor = (1e-15 * g) ** 2
+    idx = np.flatnonzero(~done)
+    for _ in range(max_iter):
+        if idx.size == 0:
+            break
+        j_i = jac[idx]
+        r_i = r[idx]
+        # normal equations  (J^T J + lam diag(J^T J) + lam eps I) delta = -J^T r
+        jtj = np.einsum("mia,mib->mab", j_i, j_i)
+        jtr = np.einsum("mia,mi->ma", j_i, r_i)
+        d = np.stack([jtj[:, 0, 0], jtj[:, 1, 1]], -1)
+        lam_i = lam[idx]
+        a11 = jtj[:, 0, 0] + lam_i * (d[:, 0] + 1e-9 * g * g)
+        a22 = jtj[:, 1, 1] + lam_i * (d[:, 1] + 1e-9 * g * g)
+        a12 = jtj[:, 0, 1]
+        det = a11 * a22 - a12 * a12
+        da = -(a22 * jtr[:, 0] - a12 * jtr[:, 1]) / det
+        dw = -(a11 * jtr[:, 1] - a12 * jtr[:, 0]) / det
+        a_new = a[idx] + da
+        w_new = w[idx] + dw
+        f_new, j_new, v_new = reading_and_jacobian(a_new, w_new, probe, pipe, g)
+        r_new = f_new - target[idx]
+        c_new = np.where(v_new, np.einsum("mi,mi->m", r_new, r_new), np.inf)
+        accept = c_new <= cost[idx]
+        acc = idx[accept]
+        a[acc], w[acc], cost[acc] = a_new[accept], w_new[accept], c_new[accept]
+        f[acc], jac[acc], r[acc] = f_new[accept], j_new[accept], r_new[accept]
+        lam[idx] = np.where(accept, np.maximum(lam_i * 0.1, 1e-12), lam_i * 10.0)
+        iters[idx] += 1
+        step = np.hypot(da, dw)
+        fin = (accept & ((step < STEP_TOL) | (c_new < floor))) | (~accept & (lam[idx] > 1e12))
+        converged[idx] = fin & (accept | (lam[idx] > 1e12))
+        idx = idx[~fin]
+    converged &= valid
+    return a, w, cost, jac, iters, converged
+
+
+def _pick(cond: bool, x: float, y: float) -> float:
+    return x if cond else y
+
+
+def _gn_point(a: float, w: float, b: tuple[float, float, float], consts: tuple, g: float, max_iter: int):
+    """The damped Gauss-Newton of :func:`_gauss_newton` for one start, on Python floats.
+
+    Same equations (:func:`cpe_service.geometry._kernel`), without numpy's
+    per-call overhead: the single-reading path.  Returns
+    ``(alpha, omega, cost, (dfx/da, dfy/da, dfz/da, dfx/dw, dfy/dw, dfz/dw), iterations, converged)``.
+    """
+    cos, sin, sqrt = math.cos, math.sin, math.sqrt
+    bx, by, bz = b
+    o = _kernel(cos(a), sin(a), cos(w), sin(w), *consts, sqrt, _pick)
+    if not o[9]:
+        return a, w, math.inf, o[3:9], 0, False
+    rx, ry, rz = o[0] - bx, o[1] - by, o[2] - bz
+    cost = rx * rx + ry * ry + rz * rz
+    floor = (1e-15 * g) ** 2
+    eps = 1e-9 * g * g
+    lam = 1e-6
+    for it in range(1, max_iter + 1):
+        ja0, ja1, ja2, jw0, jw1, jw2 = o[3:9]
+        # normal equations  (J^T J + lam diag(J^T J) + lam eps I) delta = -J^T r
+        h11 = ja0 * ja0 + ja1 * ja1 + ja2 * ja2
+        h22 = jw0 * jw0 + jw1 * jw1 + jw2 * jw2
+        h12 = ja0 * jw0 + ja1 * jw1 + ja2 * jw2
+        g1 = ja0 * rx + ja1 * ry + ja2 * rz
+        g2 = jw0 * rx + jw1 * ry + jw2 * rz
+        a11 = h11 + lam * (h11 + eps)
+        a22 = h22 + lam * (h22 + eps)
+        det = a11 * a22 - h12 * h12
+        da = -(a22 * g1 - h12 * g2) / det
+        dw = -(a11 * g2 - h12 * g1) / det
+        o2 = _kernel(cos(a + da), sin(a + da), cos(w + dw), sin(w + dw), *consts, sqrt, _pick)
+        sx, sy, sz = o2[0] - bx, o2[1] - by, o2[2] - bz
+        c2 = sx * sx + sy * sy + sz * sz
+        if o2[9] and c2 <= cost:
+            a, w, o, cost, rx, ry, rz = a + da, w + dw, o2, c2, sx, sy, sz
+            lam = max(lam * 0.1, 1e-12)
+            if math.hypot(da, dw) < STEP_TOL or cost < floor:
+                return a, w, cost, o[3:9], it, True
+        else:
+            lam *= 10.0
+            if lam > 1e12:  # no step reduces the cost: a minimum to working precision
+                return a, w, cost, o[3:9], it, True
+    return a, w, cost, o[3:9], max_iter, False
+
+
+ROOT_GRID = 360
+"""Headings sampled (one per degree) to bracket the solutions of the 1-D reduction."""
+
+MAX_ROOTS = 12
+"""At most this many bracketed solutions per reading are refined."""
+
+NEAR_ROOT = 0.05
+"""A local minimum of |h| below this fraction of |b| is refined too (a double root)."""
+
+
+def _root_starts(target: np.ndarray, probe: Probe, pipe: Pipe) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every solution of the exact 1-D reduction, bracketed on a heading grid.
+
+    The body frame at (a, w) is ``R_PB = Rx(w) R0(a)`` with ``R0(a) = [x y z]``
+    the body axes at the top, so a reading b satisfies
+    ``R0(a) b = Rx(w)^T f_P = |b| (sin i, cos i sin w, cos i cos w)``.  Its
+    first component is one equation in the heading alone,
+    ``h(a) = p ca bx - sa by - q ca bz - |b| sin i = 0`` (p, q: cosine and sine
+    of the probe's pitch at the top, from the forward model), linear in b:
+    it is sampled on :data:`ROOT_GRID` headings for all readings at once
+    (a matrix product), each sign change gives a heading by linear
+    interpolation, and ``w = atan2(v1, v2)`` follows from the other two
+    components.  A large probe on a small pipe has up to six poses per
+    reading near 12:00 / 6:00 and crossways; the thesis's approximation
+    (eqs 4.2-4.3) finds only two of them.
+
+    Returns:
+        alpha, omega (N, MAX_ROOTS) rad and ``used`` (N, MAX_ROOTS) bool.
+    Raises:
+        GeometryError: the probe cannot rest on the pipe at any heading.
+    """
+    grid = np.linspace(-np.pi, np.pi, ROOT_GRID, endpoint=False)
+    level = Pipe(pipe.od_m)
+    # on a level pipe with unit gravity at the top, f_B = (q, 0, p)
+    unit, _, valid = reading_and_jacobian(grid, 0.0, probe, level, 1.0)
+    if not np.any(valid):
+        contacts(grid, 0.0, probe, pipe)  # raises GeometryError naming the reason
+        raise GeometryError("the probe cannot rest on three contacts on this pipe at any heading")
+    q, p = unit[:, 0], unit[:, 2]
+    ca, sa = np.cos(grid), np.sin(grid)
+    m0 = np.stack([p * ca, -sa, -q * ca])  # (3, G): h + |b| sin i = b @ m0
+    norm = np.linalg.norm(target, axis=-1, keepdims=True)
+    h = target @ m0 - norm * np.sin(pipe.incline_rad)
+    h_next = np.roll(h, -1, axis=-1)
+    ok = valid & np.roll(valid, -1)
+    cross = ok & ((h == 0.0) | (h * h_next < 0.0))
+    # double roots (12:00 / 6:00 on a level pipe: h = ca (p bx - q bz) with an
+    # extremum of the pitch at a = 0, 180 deg) do not change sign: local minima
+    # of |h| below NEAR_ROOT * |b| are starts too
+    mag = np.abs(h)
+    near = ok & (mag <= np.roll(mag, 1, axis=-1)) & (mag <= np.abs(h_next)) & (mag < NEAR_ROOT * norm) & ~cross
+    near &= ~np.roll(cross, 1, axis=-1)
+    rows, cols = np.nonzero(cross | near)
+    first = np.searchsorted(rows, rows, side="left")
+    rank = np.arange(rows.size) - first
+    keep = rank < MAX_ROOTS
+    rows, cols, rank = rows[keep], cols[keep], rank[keep]
+    h0, h1 = h[rows, cols], h_next[rows, cols]
+    frac = np.where(cross[rows, cols] & (h0 != 0.0), h0 / np.where(h0 == h1, 1.0, h0 - h1), 0.0)
+    a_root = grid[cols] + frac * (2.0 * np.pi / ROOT_GRID)
+    unit_r, _, _ = reading_and_jacobian(a_root, 0.0, probe, level, 1.0)
+    qr, pr = unit_r[:, 0], unit_r[:, 2]
+    b = target[rows]
+    car, sar = np.cos(a_root), np.sin(a_root)
+    v1 = pr * sar * b[:, 0] + car * b[:, 1] - qr * sar * b[:, 2]
+    v2 = qr * b[:, 0] + pr * b[:, 2]
+    n = target.shape[0]
+    alpha = np.zeros((n, MAX_ROOTS))
+    omega = np.zeros((n, MAX_ROOTS))
+    used = np.zeros((n, MAX_ROOTS), dtype=bool)
+    alpha[rows, rank] = a_root
+    omega[rows, rank] = np.arctan2(v1, v2)
+    used[rows, rank] = True
+    return alpha, omega, used
+
+
+def _starts(
+    target: np.ndarray, probe: Probe, pipe: Pipe, g: float, heading_hint, prior
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Start points (N, S) rad and which are used, for body-frame targets (N, 3).
+
+    Every bracketed solution of the exact 1-D reduction
+    (:func:`_root_starts`), the thesis's analytical approximation (both signs
+    of sin omega) where the reduction found none (a reading far from any
+    pose), and the prior pose when given, else the hint's heading with the
+    approximation's two omegas.  Start headings where the probe cannot rest
+    are moved to the nearest heading where it can.
+    """
+    a_apx, w_apx = approximate(target, pipe, g)
+    a_rt, w_rt, used_rt = _root_starts(target, probe, pipe)
+    # the approximation is refined only where the grid found nothing
+    fallback = np.broadcast_to(~np.any(used_rt, -1, keepdims=True), a_apx.shape)
+    parts_a, parts_w, parts_u = [a_apx, a_rt], [w_apx, w_rt], [fallback, used_rt]
+    if prior is not None:
+        pa, pw = (np.broadcast_to(np.asarray(v, dtype=float).reshape(-1, 1), a_apx[..., :1].shape) for v in prior)
+    else:
+        # near 12:00 / 6:00 twin solutions cluster within a grid step: start at the hint too
+        pa = np.broadcast_to(np.asarray(heading_hint, dtype=float).reshape(-1, 1), a_apx.shape)
+        pw = w_apx
+    parts_a.append(pa)
+    parts_w.append(pw)
+    parts_u.append(np.ones(pa.shape, bool))
+    a0 = np.concatenate(parts_a, -1)
+    w0 = np.concatenate(parts_w, -1)
+    used = np.concatenate(parts_u, -1)
+    _, _, v0 = reading_and_jacobian(a0, w0, probe, pipe, g)
+    bad = used & ~v0
+    if np.any(bad):
+        feas = _feasible_alpha(probe, pipe)
+        nearest = np.argmin(np.abs(_wrap_alpha(a0[bad][:, None] - feas[None, :])), -1)
+        a0 = a0.copy()
+        a0[bad] = feas[nearest]
+    return a0, w0, used
+
+
+def _select(
+    alpha: np.ndarray,
+    omega: np.ndarray,
+    chi2: np.ndarray,
+    ok: np.ndarray,
+    heading_hint: float,
+    prior: tuple[float, float] | None,
+) -> np.ndarray:
+    """Index (N,) of the chosen start among S for each reading; arrays are (N, S)."""
+    chi = np.where(ok, chi2, np.inf)
+    best = chi.min(-1, keepdims=True)
+    plausible = chi <= best + SIDE_CHI2
+    if prior is None:
+        dist = np.abs(_wrap_alpha(alpha - heading_hint))
+    else:
+        da = _wrap_alpha(alpha - prior[0])
+        dw = _wrap_alpha(omega - prior[1])
+        dist = np.hypot(da, dw)
+    # nearest plausible; ties broken by the better fit
+    score = np.where(plausible, dist + 1e-9 * (chi - best) / (SIDE_CHI2 + 1.0), np.inf)
+    return np.argmin(score, -1)
+
+
+def _prepare(readings, mounts, sigma, g: float, k_axis: int):
+    y = np.asarray(readings, dtype=float)
+    if y.shape[-1] != 3 or y.ndim != k_axis + 2:
+        raise ValueError(f"readings must be 3-vectors (m/s^2), one per sensor; got shape {y.shape}")
+    if not np.all(np.isfinite(y)):
+        raise EstimationError("readings must be finite numbers")
+    k = y.shape[-2]
+    if k < 1:
+        raise ValueError("at least one sensor reading is needed")
+    r_bs = _as_mounts(mounts, k)
+    s = _as_sigma(sigma, k)
+    if not (np.isfinite(g) and g > 0):
+        raise ValueError(f"g must be > 0 m/s^2, got {g!r}")
+    mag = np.linalg.norm(y, axis=-1)
+    bad_mag = np.any(np.abs(mag - g) > MAGNITUDE_TOL * g, axis=-1)
+    return y, r_bs, s, mag, bad_mag
+
+
+def _solve_arrays(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter):
+    """Core over N readings y (N, k, 3): returns chosen (alpha, omega, cov, residual, iters, conv)."""
+    n = y.shape[0]
+    target, weight = _body_target(y, r_bs, s)
+    a0, w0, used = _starts(target, probe, pipe, g, heading_hint, prior)
+    n_s = a0.shape[-1]
+    tgt = np.repeat(target, n_s, axis=0)
+    a, w, cost, jac, iters, conv = _gauss_newton(a0.reshape(-1), w0.reshape(-1), tgt, used.reshape(-1), probe, pipe, g, max_iter)
+    shape = (n, n_s)
+    a, w, cost, iters, conv = (v.reshape(shape) for v in (a, w, cost, iters, conv))
+    jac = jac.reshape(shape + (3, 2))
+    chi2 = weight * cost
+    pick = _select(a, w, chi2, conv, heading_hint, prior)
+    rows = np.arange(n)
+    return _finish(a[rows, pick], w[rows, pick], jac[rows, pick], weight, y, r_bs, probe, pipe, g, iters[rows, pick], conv[rows, pick])
+
+
+def _solve_point(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter):
+    """One reading y (k, 3): multi-start scalar Gauss-Newton, the side selection, the covariance."""
+    target, weight = _body_target(y, r_bs, s)
+    a0, w0, used = _starts(target[None], probe, pipe, g, heading_hint, prior)
+    consts = _kernel_constants(probe, pipe, g)
+    b = (float(target[0]), float(target[1]), float(target[2]))
+    sols = [_gn_point(float(a), float(w), b, consts, g, max_iter) for a, w in zip(a0[used], w0[used])]
+    a, w, cost, iters, conv = (np.array([[v[i] for v in sols]]) for i in (0, 1, 2, 4, 5))
+    pick = int(_select(a, w, weight * cost, conv, heading_hint, prior)[0])
+    j = np.array(sols[pick][3]).reshape(2, 3).T
+    return _finish(a[:, pick], w[:, pick], j[None], weight, y[None], r_bs, probe, pipe, g, iters[:, pick], conv[:, pick])
+
+
+def _finish(a, w, jac, weight, y, r_bs, probe, pipe, g, iters, conv):
+    """Wrap the chosen poses (N,), their covariance from J (N, 3, 2) and the stacked residual."""
+    # cov = (W J^T J + I / VAR_MAX)^-1
+    info = weight * np.einsum("nia,nib->nab", jac, jac) + np.eye(2) / VAR_MAX
+    cov = np.linalg.inv(info)
+    f, _, _ = reading_and_jacobian(a, w, probe, pipe, g)
+    model = np.einsum("ni,kij->nkj", f, r_bs)  # f_S = f_B @ R_BS
+    resid = np.sqrt(np.einsum("nkj,nkj->n", model - y, model - y))
+    return _wrap_alpha(a), _wrap_omega(w), cov, resid, iters, conv
+
+
+def solve(
+    readings,
+    probe: Probe,
+    pipe: Pipe,
+    mounts=None,
+    heading_hint: float = 0.0,
+    prior: tuple[float, float] | None = None,
+    g: float = STANDARD_GRAVITY,
+    sigma: float | Sequence[float] | None = None,
+    method: str = "gn",
+    max_iter: int = MAX_ITER,
+) -> InverseResult:
+    """Pose (alpha, omega) from one reading of one or more sensors at rest.
+
+    Args:
+        readings: (3,) one sensor, or (k, 3) k sensors; m/s^2 in each
+            sensor's frame.
+        mounts: R_BS of the sensors: None (identity), one 3x3, or (k, 3, 3).
+        heading_hint: rad; picks the side of the pipe when gravity cannot.
+        prior: (alpha, omega) rad; when given, the solution nearest to it is
+            picked instead (continuity).
+        g: m/s^2.
+        sigma: per-axis 1-sigma noise, m/s^2 (scalar or one per sensor);
+            default :data:`DEFAULT_SIGMA`.
+        method: ``"gn"`` (damped Gauss-Newton on Python floats, default,
+            fastest for one reading), ``"batch"`` (the vectorized solver of
+            :func:`solve_batch` on one reading) or ``"lm"``
+            (``scipy.optimize.least_squares(method="lm")`` on the stacked
+            sensor residuals with the analytic Jacobian ``R_BS^T J``).
+            All three use the same start points and side selection.
+    Raises:
+        GeometryError: the probe cannot rest on three contacts on this pipe.
+        EstimationError: a reading's magnitude is not near g, or no convergence.
+    """
+    y = np.asarray(readings, dtype=float)
+    if y.ndim == 1:
+        y = y[None, :]
+    y, r_bs, s, mag, bad_mag = _prepare(y[None], mounts, sigma, g, 1)
+    if bad_mag[0]:
+        i = int(np.argmax(np.abs(mag[0] - g)))
+        raise EstimationError(
+            f"reading of sensor {i} has magnitude {mag[0, i]:.4g} m/s^2, not near g = {g:.6g} m/s^2 "
+            f"(more than {MAGNITUDE_TOL:.0%} off): the probe is moving or the sensor is faulty"
+        )
+    if method == "gn":
+        a, w, cov, resid, it, conv = _solve_point(y[0], r_bs, s, probe, pipe, g, heading_hint, prior, max_iter)
+    elif method == "batch":
+        a, w, cov, resid, it, conv = _solve_arrays(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter)
+    elif method == "lm":
+        a, w, cov, resid, it, conv = _solve_lm(y[0], r_bs, s, probe, pipe, g, heading_hint, prior, max_iter)
+    else:
+        raise ValueError(f"method must be 'gn', 'batch' or 'lm', got {method!r}")
+    if not conv[0]:
+        raise EstimationError(
+            f"inverse model did not converge (residual {resid[0]:.3g} m/s^2 after {int(it[0])} iterations)"
+        )
+    return InverseResult(float(a[0]), float(w[0]), cov[0], float(resid[0]), int(it[0]), True)
+
+
+def _solve_lm(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter):
+    """``scipy.optimize.least_squares(method="lm")`` from each start; one reading y (k, 3)."""
+    from scipy.optimize import least_squares
+
+    target, weight = _body_target(y, r_bs, s)
+    a0, w0, used = _starts(target[None], probe, pipe, g, heading_hint, prior)
+    starts = list(zip(a0[used], w0[used]))
+    inv_s = (1.0 / s)[:, None]
+
+    def fun(x):
+        f, _, _ = reading_and_jacobian(x[0], x[1], probe, pipe, g)
+        # r_i = (f_B @ R_i - y_i) / s_i, stacked
+        return ((f @ r_bs - y) * inv_s).ravel()
+
+    def jac(x):
+        _, j, _ = reading_and_jacobian(x[0], x[1], probe, pipe, g)
+        # J_i = R_i^T J / s_i, stacked
+        return (np.einsum("kji,jb->kib", r_bs, j) * inv_s[..., None]).reshape(-1, 2)
+
+    sols = []
+    for a_start, w_start in starts:
+        res = least_squares(
+            fun, [a_start, w_start], jac=jac, method="lm", xtol=1e-15, ftol=1e-15, gtol=1e-15,
+            max_nfev=max_iter * 10,
+        )
+        _, _, ok = reading_and_jacobian(res.x[0], res.x[1], probe, pipe, g)
+        sols.append((res.x[0], res.x[1], 2.0 * res.cost, bool(ok) and res.status > 0, res.nfev, res.jac))
+    a, w, chi2, conv, nfev = (np.array([[v[i] for v in sols]]) for i in range(5))
+    pick = int(_select(a, w, chi2, conv, heading_hint, prior)[0])
+    _, j_s, _ = reading_and_jacobian(a[0, pick], w[0, pick], probe, pipe, g)
+    return _finish(a[:, pick], w[:, pick], j_s[None], weight, y[None], r_bs, probe, pipe, g, nfev[:, pick], conv[:, pick])
+
+
+def solve_batch(
+    readings,
+    probe: Probe,
+    pipe: Pipe,
+    mounts=None,
+    heading_hint: float = 0.0,
+    prior: tuple[np.ndarray, np.ndarray] | None = None,
+    g: float = STANDARD_GRAVITY,
+    sigma: float | Sequence[float] | None = None,
+    max_iter: int = MAX_ITER,
+    strict: bool = False,
+) -> InverseResult:
+    """N readings at once (vectorized damped Gauss-Newton, same side selection as :func:`solve`).
+
+    Args:
+        readings: (N, 3) one sensor or (N, k, 3) k sensors, m/s^2 in the
+            sensors' frames.
+        prior: (alpha (N,), omega (N,)) rad, or None.
+        strict: raise EstimationError if any reading is unusable; otherwise
+            such rows come back with ``ok`` False (their values finite but
+            meaningless).
+        Other arguments as :func:`solve`.
+    Returns:
+        InverseResult of arrays (N,), cov (N, 2, 2).
+    Raises:
+        GeometryError: the probe cannot rest on three contacts on this pipe.
+    """
+    y = np.asarray(readings, dtype=float)
+    if y.ndim == 2:
+        y = y[:, None, :]
+    y, r_bs, s, mag, bad_mag = _prepare(y, mounts, sigma, g, 1)
+    if prior is not None:
+        prior = (np.asarray(prior[0], dtype=float)[:, None], np.asarray(prior[1], dtype=float)[:, None])
+    a, w, cov, resid, it, conv = _solve_arrays(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter)
+    ok = conv & ~bad_mag
+    if strict and not np.all(ok):
+        bad = np.flatnonzero(~ok)
+        why = "magnitude not near g" if bad_mag[bad[0]] else "no convergence"
+        raise EstimationError(f"{bad.size} of {y.shape[0]} readings unusable (first: index {bad[0]}, {why})")
+    return InverseResult(a, w, cov, resid, it, ok)

@@ -1,0 +1,86 @@
+"""Inverse model: inverse(forward(pose)) == pose, side selection, covariance, errors."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from cpe_service import inverse
+from cpe_service.errors import EstimationError, GeometryError
+from cpe_service.geometry import Pipe, Probe, specific_force
+from cpe_service.mounts import PRESETS
+
+RIG = Probe.from_mm(180.0, 180.0)  # the thesis rig, b = l = 180 mm
+LEVEL = Pipe.from_mm(507.0)
+INCLINED = Pipe.from_mm(507.0, 8.0)
+TOL_DEG = 1e-6
+
+
+def _ang_err_deg(a, b):
+    return np.degrees(np.abs(inverse._wrap_alpha(np.asarray(a) - np.asarray(b))))
+
+
+# the whole range, including 12:00 (0 and 360 deg), 6:00 and alpha = +-180
+EDGE_POSES_DEG = [
+    (alpha, omega)
+    for alpha in (-180.0, -135.0, -90.0, -30.0, 0.0, 45.0, 90.0, 179.999, 180.0)
+    for omega in (0.0, 1e-4, 45.0, 90.0, 179.9, 180.0, 200.0, 270.0, 359.999, 360.0)
+]
+
+
+@pytest.mark.parametrize("method", ["gn", "batch", "lm"])
+@pytest.mark.parametrize("pipe", [LEVEL, INCLINED], ids=["level", "inclined"])
+def test_roundtrip_single_on_hinted_side(method, pipe):
+    for alpha_deg, omega_deg in EDGE_POSES_DEG:
+        a, w = np.radians([alpha_deg, omega_deg])
+        f = specific_force(a, w, RIG, pipe)
+        res = inverse.solve(f, RIG, pipe, heading_hint=a, method=method)
+        assert _ang_err_deg(res.alpha_rad, a) < TOL_DEG, (alpha_deg, omega_deg, np.degrees(res.alpha_rad))
+        assert _ang_err_deg(res.omega_rad, w) < TOL_DEG, (alpha_deg, omega_deg, np.degrees(res.omega_rad))
+        assert -np.pi < res.alpha_rad <= np.pi
+        assert 0.0 <= res.omega_rad < 2 * np.pi
+        assert res.residual < 1e-9
+        assert res.cov.shape == (2, 2) and np.all(np.isfinite(res.cov))
+
+
+def test_roundtrip_batch_two_sensors_galperin():
+    rng = np.random.default_rng(7)
+    n = 2000
+    a = rng.uniform(-np.pi, np.pi, n)
+    w = rng.uniform(0.0, 2 * np.pi, n)
+    mounts = np.stack([PRESETS["identity"], PRESETS["galperin-45-45"]])
+    for pipe in (LEVEL, INCLINED):
+        f = np.stack([specific_force(a, w, RIG, pipe, m) for m in mounts], axis=1)
+        res = inverse.solve_batch(f, RIG, pipe, mounts=mounts, prior=(a, w))
+        assert np.all(res.ok)
+        assert np.max(_ang_err_deg(res.alpha_rad, a)) < TOL_DEG
+        assert np.max(_ang_err_deg(res.omega_rad, w)) < TOL_DEG
+        assert res.cov.shape == (n, 2, 2)
+
+
+def test_level_pipe_hint_picks_side():
+    a, w = np.radians([30.0, 60.0])
+    f = specific_force(a, w, RIG, LEVEL)
+    near = inverse.solve(f, RIG, LEVEL, heading_hint=0.0)
+    far = inverse.solve(f, RIG, LEVEL, heading_hint=np.pi)
+    assert _ang_err_deg(near.alpha_rad, a) < TOL_DEG
+    assert _ang_err_deg(far.alpha_rad, a + np.pi) < TOL_DEG
+    assert _ang_err_deg(far.omega_rad, 2 * np.pi - w) < TOL_DEG
+
+
+def test_alpha_std_grows_near_twelve_oclock():
+    stds = []
+    for omega_deg in (90.0, 20.0, 2.0):
+        f = specific_force(np.radians(40.0), np.radians(omega_deg), Probe.from_mm(60, 80), LEVEL)
+        stds.append(inverse.solve(f, Probe.from_mm(60, 80), LEVEL, heading_hint=0.7).alpha_std_rad)
+    assert stds[0] < stds[1] < stds[2]
+
+
+def test_magnitude_far_from_g_is_estimation_error():
+    with pytest.raises(EstimationError, match="magnitude"):
+        inverse.solve([0.0, 0.0, 15.0], RIG, LEVEL)
+
+
+def test_impossible_probe_is_geometry_error():
+    with pytest.raises(GeometryError):
+        inverse.solve([0.0, 0.0, 9.80665], Probe.from_mm(200.0, 400.0), Pipe.from_mm(114.3))
