@@ -1,0 +1,75 @@
+"""Serial transport (pyserial): the probe's USB CDC-ACM port, a UART, a pty,
+or any pyserial URL.
+
+URL grammar
+-----------
+- a port path: ``/dev/ttyACM0``, ``/dev/serial/by-id/usb-...``, ``/dev/pts/3``
+  (a pty, e.g. from ``cpe replay``), ``COM3``;
+- any URL of :func:`serial.serial_for_url`: ``loop://`` (what is written is
+  read back), ``socket://HOST:PORT`` (raw TCP), ``rfc2217://HOST:PORT``,
+  ``spy://PORT``, ``hwgrep://REGEXP``.
+
+Options: ``baudrate`` (default 921600; ignored by CDC-ACM and ptys).
+pyserial is imported when this transport is chosen.  A vanished port
+(``SerialException``/``OSError`` on read or write, e.g. USB unplug or the pty
+master closed) raises :class:`drivers.device.DeviceLost`; wrap the device in
+:class:`drivers.reconnect.ReconnectingReader` to survive it.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import serial  # pyserial
+
+from cpe_service.errors import DeviceError
+
+from .device import Device, DeviceLost
+
+DEFAULT_BAUDRATE = 921600
+
+
+class SerialDevice(Device):
+    """A pyserial port as a :class:`~drivers.device.Device`."""
+
+    def __init__(self, url: str, baudrate: int = DEFAULT_BAUDRATE, **options: Any) -> None:
+        super().__init__(url)
+        try:
+            self._port = serial.serial_for_url(url, baudrate=baudrate, timeout=0, **options)
+        except (serial.SerialException, OSError, ValueError) as exc:
+            raise DeviceError(f"cannot open serial device {url}: {exc}") from exc
+        self._timeout: float | None = 0.0
+
+    @property
+    def port(self) -> "serial.SerialBase":
+        """The underlying pyserial object."""
+        return self._port
+
+    def _set_timeout(self, timeout: float | None) -> None:
+        if timeout != self._timeout:  # setting it reconfigures some ports
+            self._port.timeout = timeout
+            self._timeout = timeout
+
+    def _read_internal(self, timeout: float | None) -> bytes:
+        try:
+            self._set_timeout(timeout)
+            first = self._port.read(1)
+            if not first:
+                return b""
+            waiting = self._port.in_waiting
+            return first + self._port.read(waiting) if waiting else first
+        except (serial.SerialException, OSError) as exc:
+            raise DeviceLost(f"serial device {self.url} lost: {exc}") from exc
+
+    def _write_internal(self, data: bytes) -> None:
+        try:
+            self._port.write(data)
+            self._port.flush()
+        except (serial.SerialException, OSError) as exc:
+            raise DeviceLost(f"serial device {self.url} lost: {exc}") from exc
+
+    def _close_internal(self) -> None:
+        try:
+            self._port.close()
+        except (serial.SerialException, OSError):
+            pass  # closing a vanished port: nothing left to release
