@@ -131,7 +131,7 @@ def detect_still(
     min_still_s: float = 1.0,
     max_accel_std_mps2: float = 0.15,
     max_gyro_std_rps: float = 0.02,
-    max_gyro_rps: float = 0.1,
+    max_gyro_rps: float = 0.05,
     noise_factor: float = 4.0,
 ) -> list[tuple[float, float]]:
     """Still intervals ``[(t_start_s, t_stop_s), ...]`` of one sensor.
@@ -139,7 +139,8 @@ def detect_still(
     A sample is still when, over a centered window of ``window_s``, the
     accelerometer's and the gyroscope's standard deviations are below
     ``noise_factor`` times their noise floor (the 5th percentile over the
-    capture) and below the absolute caps, and the mean rotation rate is below
+    capture) and below the absolute caps, and the mean rotation rate (less the
+    gyro's zero-rate offset, the median over the quiet windows) is below
     ``max_gyro_rps`` (a slow steady turn has a small variance but a rate).
     Intervals shorter than ``min_still_s`` are dropped.
     """
@@ -152,10 +153,13 @@ def detect_still(
         return []
     s_a = _rolling_std(series.accel, w)
     s_g = _rolling_std(series.gyro, w)
-    m_g = np.linalg.norm(_rolling_mean(series.gyro, w), axis=1)
     thr_a = min(max_accel_std_mps2, noise_factor * max(np.percentile(s_a, 5), 1e-4))
     thr_g = min(max_gyro_std_rps, noise_factor * max(np.percentile(s_g, 5), 1e-5))
-    ok = (s_a < thr_a) & (s_g < thr_g) & (m_g < max_gyro_rps)
+    quiet = (s_a < thr_a) & (s_g < thr_g)
+    # The rotation rate is measured from the gyro's own zero-rate offset (median over the quiet windows).
+    m_g = _rolling_mean(series.gyro, w)
+    offset = np.median(m_g[quiet], axis=0) if np.any(quiet) else np.zeros(3)
+    ok = quiet & (np.linalg.norm(m_g - offset, axis=1) < max_gyro_rps)
     still = np.zeros(n, dtype=bool)
     half = w // 2
     still[half : half + len(ok)] = ok

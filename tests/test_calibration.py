@@ -46,6 +46,7 @@ def synth_series(
     rate_hz: float = 200.0,
     noise_mps2: float = 0.02,
     gyro_noise_rps: float = 0.002,
+    gyro_offset_rps: float = 0.003,
 ) -> dict[str, cal.ImuSeries]:
     """Hold each body orientation R_WB for hold_s, turn to the next in move_s (slerp).
 
@@ -74,7 +75,7 @@ def synth_series(
         t = np.arange(n) * dt + k * dt / 2
         f_s = f_b @ r_bs
         acc = f_s @ a.T + b + rng.normal(0, noise_mps2, (n, 3))
-        gyr = w_all @ r_bs + rng.normal(0, gyro_noise_rps, (n, 3)) + 0.003
+        gyr = w_all @ r_bs + rng.normal(0, gyro_noise_rps, (n, 3)) + gyro_offset_rps
         out[name] = cal.ImuSeries(t, acc, gyr)
     return out
 
@@ -105,6 +106,13 @@ def test_detect_still_finds_every_hold(capture):
     iv = cal.detect_still(series["s0"])
     assert len(iv) == 12
     assert all(1.5 < b - a <= 2.0 for a, b in iv)
+
+
+def test_detect_still_with_a_large_gyro_offset():
+    rng = np.random.default_rng(7)
+    a, b = random_errors(rng)
+    series = synth_series(rng, dozen_orientations(7), {"s0": (a, b, np.eye(3))}, gyro_offset_rps=0.08)
+    assert len(cal.detect_still(series["s0"])) == 12
 
 
 def test_fit_recovers_bias_scale_misalignment(capture):
