@@ -12,13 +12,12 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 import time
-from pathlib import Path
+from dataclasses import replace
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+import numpy as np
 
-from sim.montecarlo import CASES, THESIS_STD_MM, StudyParams, build_path, run_study  # noqa: E402
+from sim.montecarlo import CASES, THESIS_STD_MM, StudyParams, build_path, run_study
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -38,6 +37,8 @@ def main(argv: list[str] | None = None) -> int:
     print(header)
     print("-" * len(header))
     total = 0.0
+    dr_std: dict[str, float] = {}
+    path_m: dict[str, float] = {}
     for case in CASES:
         t0 = time.perf_counter()
         dr = run_study(case, args.trials, args.seed, with_angles=False, params=params)
@@ -45,8 +46,10 @@ def main(argv: list[str] | None = None) -> int:
         elapsed = time.perf_counter() - t0
         total += elapsed
         path = build_path(case, params)
-        length_m = float(sum(abs(path.wheel_m_s.sum(axis=1))) * 0.5 * params.dt_s)
+        length_m = float(np.abs(path.wheel_m_s.sum(axis=1)).sum() * 0.5 * params.dt_s)
         th_dr, th_ekf = THESIS_STD_MM[case]
+        dr_std[case] = dr.std_mm
+        path_m[case] = length_m
         print(
             f"{case:<8}{args.trials:>8}{dr.steps:>7}{length_m:>8.2f}"
             f"{dr.std_mm:>9.2f}{th_dr:>8.2f}{ekf.std_mm:>9.2f}{th_ekf:>8.2f}{elapsed:>11.2f}"
@@ -73,6 +76,32 @@ def main(argv: list[str] | None = None) -> int:
     print("  error statistic      sample std (ddof=1) of e over trials")
     print("Speed and wheelbase were fitted on a coarse grid to table 6.1 (1 rev); the other")
     print("rows are predictions with the same parameters.")
+    print()
+    print("Not reproduced, and why:")
+    print("  10rev DR: white wheel-speed noise makes the heading a random walk, so the cross-track")
+    ratio = dr_std["10rev"] / dr_std["1rev"]
+    print("    error grows as length^1.5 and 10x the path gives ~31x the 1-rev std")
+    print(f"    (ours {ratio:.1f}x).", end=" ")
+    print("The thesis's 132.06/7.08 = 18.7x needs the wheelbase to be ~2x the")
+    print("    circumference (checked by simulation), which no crawler has: no physical")
+    print("    (r, v, b) gives both rows.")
+    # the same path length driven straight (one revolution of a pipe that long around)
+    straight = run_study(
+        "1rev",
+        args.trials,
+        args.seed,
+        with_angles=False,
+        params=replace(params, pipe_radius_m=path_m["raster"] / (2 * math.pi)),
+    )
+    print("  raster DR: in a boustrophedon the cross-track error of a heading error reverses")
+    print("    with each pass and largely cancels (the raster's path driven straight gives")
+    print(f"    {straight.std_mm:.2f} mm DR std, ours {dr_std['raster']:.2f} mm); the thesis's"
+          " 62.22 mm (8.8x its")
+    print("    1-rev value) implies a path we cannot infer from the text (its fig. 6.13 is not")
+    print("    in our copy).")
+    print("  EKF rows: the angles bound omega and alpha, only the axial drift remains; 1 and")
+    print("    10 rev agree within ~10 %; the raster EKF is about half the thesis's value with")
+    print("    8 passes (~30 passes would reach 5.4 mm).")
     return 0
 
 

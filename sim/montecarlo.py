@@ -121,14 +121,16 @@ class StudyParams:
     @property
     def q_sigma_enc_m_s(self) -> float:
         """Wheel-speed standard deviation the filter assumes, m/s."""
-        return self.sigma_enc_m_s if self.filter_sigma_enc_m_s is None else self.filter_sigma_enc_m_s
+        if self.filter_sigma_enc_m_s is None:
+            return self.sigma_enc_m_s
+        return self.filter_sigma_enc_m_s
 
     @property
     def r_sigma_angle_rad(self) -> float:
         """Angle standard deviation the filter assumes, rad."""
-        return (
-            self.sigma_angle_rad if self.filter_sigma_angle_rad is None else self.filter_sigma_angle_rad
-        )
+        if self.filter_sigma_angle_rad is None:
+            return self.sigma_angle_rad
+        return self.filter_sigma_angle_rad
 
 
 @dataclass(frozen=True)
