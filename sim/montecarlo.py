@@ -29,8 +29,9 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from types import MappingProxyType
 
 import numpy as np
 
@@ -40,7 +41,7 @@ __all__ = [
     "CASES",
     "THESIS_STD_MM",
     "StudyParams",
-    "Path",
+    "CrawlerPath",
     "StudyResult",
     "build_path",
     "run_study",
@@ -52,11 +53,13 @@ CASES: tuple[str, ...] = ("1rev", "10rev", "raster")
 
 #: The thesis's standard deviations of the end-point error (tables 6.1-6.3), mm:
 #: case -> (dead reckoning, EKF with accelerometer angles).
-THESIS_STD_MM: dict[str, tuple[float, float]] = {
-    "1rev": (7.08, 3.01),
-    "10rev": (132.06, 10.11),
-    "raster": (62.22, 5.40),
-}
+THESIS_STD_MM: Mapping[str, tuple[float, float]] = MappingProxyType(
+    {
+        "1rev": (7.08, 3.01),
+        "10rev": (132.06, 10.11),
+        "raster": (62.22, 5.40),
+    }
+)
 
 
 @dataclass(frozen=True)
@@ -134,7 +137,7 @@ class StudyParams:
 
 
 @dataclass(frozen=True)
-class Path:
+class CrawlerPath:
     """A commanded path: wheel speeds per step and the noise-free pose after each step.
 
     ``wheel_m_s`` has shape (steps, 2) = (v_right, v_left) in m/s, constant over each step.
@@ -220,7 +223,7 @@ def _segments(case: str, p: StudyParams) -> list[tuple[str, float]]:
     raise ConfigurationError(f"unknown Monte Carlo case {case!r}; choose one of {', '.join(CASES)}")
 
 
-def build_path(case: str, params: StudyParams) -> Path:
+def build_path(case: str, params: StudyParams) -> CrawlerPath:
     """Commanded wheel speeds and noise-free poses for a case.
 
     The crawler starts at axial 0, 12:00 (arc 0), heading alpha = -90 deg (toward increasing
@@ -248,7 +251,7 @@ def build_path(case: str, params: StudyParams) -> Path:
     pose[0] = (0.0, 0.0, -math.pi / 2.0)
     for k in range(wheel.shape[0]):
         pose[k + 1] = _step(pose[k], wheel[k, 0], wheel[k, 1], dt, b)
-    return Path(wheel_m_s=wheel, pose=pose)
+    return CrawlerPath(wheel_m_s=wheel, pose=pose)
 
 
 def _wrap(a: np.ndarray) -> np.ndarray:
