@@ -1,0 +1,115 @@
+"""``cpe process CAPTURE --config FILE -o POSES.jsonl|.csv``: a raw capture -> pose records.
+
+Runs the daemon's pipeline (decoder -> estimator -> coverage) on a capture
+file as fast as the machine allows.  Pose records go to ``-o`` (JSON Lines
+or CSV by the suffix); ``--events`` writes the events as JSON Lines,
+``--stats`` the decoder's counters and the estimator's statistics as JSON,
+``--coverage`` the final coverage record.  A progress bar is drawn on stderr
+when stderr is a terminal.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from .args import add_config
+
+COMMAND = "process"
+HELP = "turn a raw capture into pose records (JSON Lines or CSV)"
+DESCRIPTION = (
+    "Process a raw capture (the device's byte stream, e.g. from `cpe record` or `cpe sim`) with the same "
+    "pipeline as the daemon and write the pose records, as fast as the machine allows."
+)
+
+CHUNK = 1 << 16
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("capture", metavar="CAPTURE", help="raw capture file (bytes as read from the probe)")
+    add_config(parser)
+    parser.add_argument("-o", "--output", metavar="POSES", required=True, help="pose records: .jsonl or .csv")
+    parser.add_argument("--stats", metavar="FILE", help="write decoder counters and estimator statistics (JSON)")
+    parser.add_argument("--coverage", metavar="FILE", help="write the final coverage record (JSON)")
+    parser.add_argument("--events", metavar="FILE", help="write the events (JSON Lines)")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
+
+
+def _progress(done: int, total: int, started: float, stream) -> None:
+    frac = done / total if total else 1.0
+    width = 30
+    bar = "#" * int(frac * width)
+    el = time.monotonic() - started
+    stream.write(f"\r[{bar:<{width}}] {frac:6.1%} {done / 1e6:7.2f} MB {el:6.1f} s")
+    stream.flush()
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..config import load_config
+    from ..engine import Engine
+    from ..errors import ConfigurationError, DeviceError
+    from ..records import PoseWriter, pose_format
+
+    try:
+        fmt = pose_format(args.output)
+    except ValueError as exc:
+        raise ConfigurationError(f"-o {args.output}: {exc}") from exc
+    cfg = load_config(args.config, args.overrides)
+    capture = Path(args.capture)
+    try:
+        total = capture.stat().st_size
+        src = open(capture, "rb")
+    except OSError as exc:
+        raise DeviceError(f"cannot read capture {capture}: {exc.strerror or exc}") from exc
+
+    engine = Engine(cfg, coverage=True)
+    show = sys.stderr.isatty() and not args.no_progress
+    started = time.monotonic()
+    last_draw = 0.0
+    n_poses = 0
+    events_out = open(args.events, "w", encoding="utf-8") if args.events else None
+    try:
+        with src, PoseWriter(args.output, fmt) as writer:
+            done = 0
+            while True:
+                chunk = src.read(CHUNK)
+                out = engine.feed(chunk) if chunk else engine.flush()
+                writer.write(out.poses)
+                n_poses += len(out.poses)
+                if events_out is not None:
+                    for e in out.events:
+                        events_out.write(json.dumps(e, separators=(",", ":")) + "\n")
+                if not chunk:
+                    break
+                done += len(chunk)
+                now = time.monotonic()
+                if show and now - last_draw > 0.1:
+                    _progress(done, total, started, sys.stderr)
+                    last_draw = now
+            if show:
+                _progress(total, total, started, sys.stderr)
+                sys.stderr.write("\n")
+    except OSError as exc:
+        raise DeviceError(f"writing {args.output}: {exc.strerror or exc}") from exc
+    finally:
+        if events_out is not None:
+            events_out.close()
+
+    if args.stats:
+        stats = engine.stats
+        stats["poses"] = n_poses
+        stats["elapsed_s"] = round(time.monotonic() - started, 3)
+        Path(args.stats).write_text(json.dumps(stats, indent=2) + "\n", encoding="utf-8")
+    if args.coverage:
+        rec = engine.coverage_record()
+        if rec is None:
+            print("cpe process: no coverage map available; --coverage not written", file=sys.stderr)
+            return 1
+        Path(args.coverage).write_text(json.dumps(rec, indent=2) + "\n", encoding="utf-8")
+    if n_poses == 0:
+        print(f"cpe process: {capture}: no pose produced (no IMU samples on the pipe?)", file=sys.stderr)
+        return 1
+    return 0

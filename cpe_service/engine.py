@@ -1,0 +1,95 @@
+"""The processing engine: bytes -> records -> poses/events -> coverage.
+
+``Engine(config).feed(data) -> Output(poses, events, coverage_changed)``
+(ARCHITECTURE.md): ``drivers.protocol.Decoder`` -> ``Estimator`` ->
+``CoverageMap`` (when :mod:`cpe_service.coverage` is available).  The same
+object serves ``cpe process`` (a capture file, as fast as possible) and
+``cpe run`` (a live device).
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass, field
+from typing import Any
+
+from .config import Config
+from .estimation import Estimator
+
+log = logging.getLogger(__name__)
+
+
+@dataclass
+class Output:
+    """What one :meth:`Engine.feed` produced."""
+
+    poses: list[dict[str, Any]] = field(default_factory=list)
+    events: list[dict[str, Any]] = field(default_factory=list)
+    coverage_changed: bool = False
+
+
+class Engine:
+    """Decoder -> Estimator -> CoverageMap.
+
+    Args:
+        config: a validated configuration.
+        coverage: build the coverage map (if the coverage package is installed).
+    """
+
+    def __init__(self, config: Config, coverage: bool = True) -> None:
+        from drivers.protocol import Decoder
+
+        self.config = config
+        self.decoder = Decoder()
+        self.estimator = Estimator(config)
+        self.coverage = None
+        if coverage:
+            try:
+                from .coverage import CoverageMap
+            except ImportError as exc:  # the coverage layer is optional for processing
+                log.info("coverage map not available: %s", exc)
+            else:
+                self.coverage = CoverageMap(config)
+        self.bytes_in = 0
+
+    def feed(self, data: bytes) -> Output:
+        """Decode a chunk of the device's byte stream and process what it completes."""
+        self.bytes_in += len(data)
+        records = self.decoder.feed(data)
+        poses, events = self.estimator.feed(records)
+        return self._finish(poses, events)
+
+    def flush(self) -> Output:
+        """End of stream: emit the last updates."""
+        poses, events = self.estimator.flush()
+        return self._finish(poses, events)
+
+    def _finish(self, poses: list[dict[str, Any]], events: list[dict[str, Any]]) -> Output:
+        if "no_device_info" in self.decoder.flags:
+            for p in poses:
+                if "no_device_info" not in p["flags"]:
+                    p["flags"].append("no_device_info")
+                    if p["quality"] == "ok":
+                        p["quality"] = "degraded"
+        changed = False
+        if self.coverage is not None and (poses or events):
+            events = events + list(self.coverage.update(poses, events))
+            changed = bool(getattr(self.coverage, "changed", bool(poses)))
+        return Output(poses, events, changed)
+
+    def still_capture(self) -> dict[str, Any]:
+        """The ``control`` command's still capture (see :meth:`Estimator.still_capture`)."""
+        return self.estimator.still_capture()
+
+    def coverage_record(self) -> dict[str, Any] | None:
+        """The coverage record of CONVENTIONS, None without a coverage map."""
+        return None if self.coverage is None else self.coverage.record()
+
+    @property
+    def stats(self) -> dict[str, Any]:
+        """Decoder counters plus the estimator's statistics."""
+        out: dict[str, Any] = dict(self.decoder.counters)
+        out["decoder_flags"] = sorted(self.decoder.flags)
+        out["estimator"] = dict(self.estimator.stats)
+        out["bytes_in"] = self.bytes_in
+        return out

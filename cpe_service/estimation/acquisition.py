@@ -1,0 +1,104 @@
+"""Acquisition: a first pose from the inverse model, on the right side of the pipe.
+
+On a level pipe (alpha, omega) and (alpha + 180 deg, 360 deg - omega) read the
+same (CONVENTIONS, "The two sides of the pipe").  At the first placement the
+side is the one whose heading is nearest ``probe.heading_hint_deg``.  Later
+(after a lift, or a divergence) the body orientation is carried by the
+gyroscope (:class:`OrientationCarrier`, integrated through the lift) and the
+candidate whose body orientation ``R_PB`` is nearest the carried one wins.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..errors import EstimationError
+from ..geometry import Pipe, Probe, body_rotation
+
+
+def rotation_angle(r1: np.ndarray, r2: np.ndarray) -> float:
+    """Angle (rad) of the rotation between two orientations."""
+    c = (float(np.trace(r1.T @ r2)) - 1.0) / 2.0
+    return math.acos(max(-1.0, min(1.0, c)))
+
+
+def _exp_so3(v: np.ndarray) -> np.ndarray:
+    """Rotation matrix of the rotation vector v (rad), Rodrigues."""
+    th = float(np.linalg.norm(v))
+    k = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+    if th < 1e-9:
+        return np.eye(3) + k
+    return np.eye(3) + math.sin(th) / th * k + (1.0 - math.cos(th)) / th**2 * (k @ k)
+
+
+class OrientationCarrier:
+    """Body orientation R_PB carried by the gyroscope while off the pipe model."""
+
+    def __init__(self, r_pb: np.ndarray) -> None:
+        self.r_pb = np.array(r_pb, dtype=float)
+        self.elapsed_s = 0.0
+
+    def rotate(self, w_body: np.ndarray, dt: float) -> None:
+        """Integrate a body rate (rad/s) over dt (s): R <- R exp([w dt]x)."""
+        self.r_pb = self.r_pb @ _exp_so3(np.asarray(w_body, dtype=float) * dt)
+        u, _, vt = np.linalg.svd(self.r_pb)  # re-orthonormalize
+        self.r_pb = u @ vt
+        self.elapsed_s += dt
+
+
+class Acquirer:
+    """Poses from averaged still readings with the inverse model.
+
+    Args:
+        probe, pipe: geometry (SI).
+        mounts: R_BS by sensor index.
+        g: gravity (m/s^2).
+        heading_hint_rad: the nominal heading (first placement).
+    """
+
+    def __init__(self, probe: Probe, pipe: Pipe, mounts: dict[int, np.ndarray], g: float, heading_hint_rad: float) -> None:
+        self.probe = probe
+        self.pipe = pipe
+        self.mounts = mounts
+        self.g = g
+        self.heading_hint = heading_hint_rad
+
+    def acquire(
+        self,
+        readings: dict[int, np.ndarray],
+        sigma: float,
+        carried: np.ndarray | None = None,
+    ) -> tuple[float, float, np.ndarray, float]:
+        """(omega, alpha, cov [omega, alpha] 2x2 rad^2, residual m/s^2).
+
+        Args:
+            readings: mean calibrated reading per sensor (sensor frame, m/s^2).
+            sigma: per-axis 1-sigma of those means (m/s^2).
+            carried: R_PB carried by the gyroscope, or None (first placement:
+                the heading hint picks the side).
+        Raises:
+            EstimationError: no usable reading, or the inverse fails.
+        """
+        from ..inverse import solve
+
+        sensors = sorted(readings)
+        if not sensors:
+            raise EstimationError("no accelerometer reading to acquire the pose from")
+        y = np.stack([readings[s] for s in sensors])
+        mounts = np.stack([self.mounts[s] for s in sensors])
+        hints = [self.heading_hint] if carried is None else [0.0, math.pi / 2, math.pi, -math.pi / 2]
+        best = None
+        for hint in hints:
+            res = solve(y, self.probe, self.pipe, mounts, heading_hint=hint, g=self.g, sigma=sigma)
+            if carried is None:
+                best = res
+                break
+            r = body_rotation(res.alpha_rad, res.omega_rad, self.probe, self.pipe)
+            d = rotation_angle(r, carried)
+            if best is None or d < best[0] - 1e-9:
+                best = (d, res)
+        res = best if carried is None else best[1]
+        cov = np.asarray(res.cov, dtype=float)[::-1, ::-1]  # inverse gives [alpha, omega]
+        return float(res.omega_rad) % (2 * math.pi), float(res.alpha_rad), cov, float(res.residual)

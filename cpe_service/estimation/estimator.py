@@ -1,0 +1,641 @@
+"""The Estimator: protocol records in, pose records and events out.
+
+``Estimator(config).feed(records) -> (poses, events)`` (ARCHITECTURE.md).
+
+Pipeline per filter update (``estimator.rate_hz``, default 100 Hz):
+
+1. Raw IMU samples are binned and averaged (:mod:`.averaging`), calibrated
+   (``accel_matrix @ (raw - bias)``), saturated samples left out.
+2. Sensor health: a sensor that sends nothing for ``silent_after_s``, whose
+   raw readings do not change for ``stuck_after_s``, or that the device
+   reports as not responding is a fault (event ``sensor_fault``); the filter
+   goes on with the other one and the poses are ``degraded``.
+3. The gyroscopes (mapped to the body frame, at-rest bias removed) drive the
+   UKF's prediction (:mod:`.ukf`); the accelerometers correct it, with a
+   measurement noise that grows with the within-update vibration,
+   ``| |f| - g |`` and the rotation rate, and an innovation gate (taps).
+4. Acquisition (:mod:`.acquisition`) from the inverse model at the first
+   placement (side by ``probe.heading_hint_deg``), after a lift (contact
+   switch, or body rotations the pipe model cannot make) and after a
+   divergence (updates rejected for ``reacquire_after_s`` while the probe
+   is still); the side by the orientation the gyroscope carried.
+5. Gyro bias is learnt while the probe is still; still periods also serve
+   the still capture (``index`` event while still, or :meth:`still_capture`).
+6. Encoders (:mod:`.encoders`) give ``axial_mm``; the incline is checked
+   online (:mod:`.incline`).
+
+Reported sigma = filter covariance plus the floor that an unknown constant
+accelerometer offset of ``accel_bias_std_mps2`` per axis leaves (which the
+filter cannot average away), so it matches the actual error at rest too.
+
+Lever arm: the accelerometers sit ``probe.imu_lever_mm`` from M; at rest it
+does not matter; while turning they also see ``w x (w x r) + dw/dt x r``,
+a few mm/s^2 for hand motion: left in the measurement noise, not modelled.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections import deque
+from dataclasses import dataclass, field
+from operator import attrgetter
+from typing import Any
+
+import numpy as np
+
+from ..config import Config
+from ..errors import ConfigurationError, EstimationError, GeometryError
+from ..geometry import Pipe, Probe, body_rotation, specific_force_body
+from ..records import make_event, make_pose
+from .acquisition import Acquirer, OrientationCarrier
+from .averaging import Averager, Bins
+from .encoders import EncoderTracker
+from .incline import InclineEstimator
+from .ukf import PoseFilter, wrap_pi
+
+log = logging.getLogger(__name__)
+
+DEG = math.pi / 180.0
+SENSOR_NAMES = ("s0", "s1")
+
+# Protocol constants (drivers.protocol), repeated to keep this module free of
+# the driver import at module level.
+_EVENT_INDEX, _EVENT_SCAN_START, _EVENT_SCAN_STOP, _EVENT_CONTACT = 1, 2, 3, 4
+_STATUS_NOT_RESPONDING = {0: 1, 1: 2}
+
+
+def _params(section: dict[str, Any]) -> dict[str, float]:
+    """Numeric estimator parameters, checked (> 0)."""
+    out: dict[str, float] = {}
+    for key, value in section.items():
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or value <= 0:
+            raise ConfigurationError(f"estimator.{key} must be a number > 0, got {value!r}")
+        out[key] = float(value)
+    return out
+
+
+@dataclass
+class _SensorHealth:
+    silent_s: float = 0.0
+    frozen_s: float = 0.0
+    good_s: float = 0.0
+    fault: str | None = None  # reason, None when healthy
+    device_says_down: bool = False
+    rate_count: int = 0
+
+
+@dataclass
+class _Still:
+    """Running sums over the current still period."""
+
+    time_s: float = 0.0
+    n: int = 0
+    sums: dict[int, np.ndarray] = field(default_factory=dict)
+    counts: dict[int, int] = field(default_factory=dict)
+    start_t_s: float = 0.0
+
+    def reset(self, t_s: float) -> None:
+        self.time_s = 0.0
+        self.n = 0
+        self.sums = {}
+        self.counts = {}
+        self.start_t_s = t_s
+
+
+class Estimator:
+    """Pose of the probe on the pipe from the device's records.
+
+    Args:
+        config: a validated :class:`cpe_service.config.Config`.
+    """
+
+    def __init__(self, config: Config) -> None:
+        self.config = config
+        self.p = _params(config["estimator"])
+        self.rate_hz = self.p["rate_hz"]
+        self.dt = 1.0 / self.rate_hz
+        self.g = float(config.gravity)
+        self.sensor_ids = tuple(i for i, n in enumerate(SENSOR_NAMES) if config.sensors[n].enabled)
+        self.mounts = {i: config.sensors[SENSOR_NAMES[i]].mount for i in range(2)}
+        bias = np.stack([config.sensors[n].accel_bias_mps2 for n in SENSOR_NAMES])
+        mat = np.stack([config.sensors[n].accel_matrix for n in SENSOR_NAMES])
+        self.averager = Averager(self.rate_hz, bias, mat)
+        self.upstream_view = config["display"]["clock_view"] == "upstream"
+        self._heading_hint = config.heading_hint_rad
+        self._build_geometry(Probe(config.track_m, config.length_m), Pipe(config.od_m, config.incline_rad))
+        self.encoders = EncoderTracker(config.track_m)
+        self.incline = InclineEstimator(config.incline_rad, self.g)
+        self._t0_us: int | None = None
+        self._pending: deque = deque()
+        self._seq = 0
+        self.mode = "init"  # init (never placed), on, off
+        self._placed_once = False
+        self._placed_t_s = 0.0
+        self._carrier: OrientationCarrier | None = None
+        self._contact: int | None = None  # last contact switch value, None: no switch seen
+        self._contact_t_s = 0.0
+        self._scanning = False
+        self._track: int | None = None
+        self._health = {i: _SensorHealth() for i in self.sensor_ids}
+        self._gyro_bias = np.zeros(3)
+        self._bias_learnt_s = 0.0
+        self._still = _Still()
+        self._still_capture_pending = False
+        self._gated_s = 0.0
+        self._off_angle = 0.0
+        self._quiet_s = 0.0
+        self._no_accel_s = 0.0
+        self._last_pose: dict[str, Any] | None = None
+        self._rates = {"s0": 0.0, "s1": 0.0, "pose": self.rate_hz}
+        self._rate_window = [0.0, 0, 0]
+        self._incline_flagged = False
+        self._reacquire = False
+        self._t_s = 0.0
+        self.stats: dict[str, Any] = {
+            "updates": 0,
+            "accepted": 0,
+            "gated": 0,
+            "acquisitions": 0,
+            "lifts": 0,
+            "reacquisitions": 0,
+            "poses": 0,
+            "late_samples": 0,
+            "gyro_bias_dps": [0.0, 0.0, 0.0],
+            "incline_estimate_deg": None,
+            "sensor_faults": 0,
+        }
+
+    # ------------------------------------------------------------------ set-up
+
+    def _build_geometry(self, probe: Probe, pipe: Pipe) -> None:
+        self.probe = probe
+        self.pipe = pipe
+        self.filter = PoseFilter(probe, pipe, self.mounts, self.g, gate_sigma=float(self.p["gate_sigma"]))
+        self.acquirer = Acquirer(probe, pipe, self.mounts, self.g, self._heading_hint)
+
+    def set_heading_hint(self, deg: float) -> None:
+        """Change the nominal heading.  On a level pipe, if the probe is on the
+        pipe with a heading more than 90 deg from the new hint, the pose moves
+        to the other side of the pipe (the twin that reads the same)."""
+        self._heading_hint = math.radians(float(deg))
+        self.acquirer.heading_hint = self._heading_hint
+        if self.mode == "on" and self.pipe.incline_rad == 0.0:
+            x = self.filter.x
+            if abs(float(wrap_pi(x[1] - self._heading_hint))) > math.pi / 2:
+                p = self.filter.P.copy()
+                self.filter.initialize((-x[0]) % (2 * math.pi), float(wrap_pi(x[1] + math.pi)), p[:2, :2])
+
+    def set_pipe_od(self, mm: float) -> None:
+        """Change the pipe's outer diameter; the pose is re-acquired."""
+        pipe = Pipe(float(mm) * 1e-3, self.pipe.incline_rad)
+        carried = self._current_rotation()
+        self._build_geometry(self.probe, pipe)
+        if self.mode == "on":
+            self._carrier = OrientationCarrier(carried) if carried is not None else None
+            self._reacquire = True
+
+    def _current_rotation(self) -> np.ndarray | None:
+        if self.mode == "on":
+            x = self.filter.x
+            return body_rotation(x[1], x[0], self.probe, self.pipe)
+        if self._carrier is not None:
+            return self._carrier.r_pb
+        return None
+
+    # ------------------------------------------------------------------ feeding
+
+    def feed(self, records) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+        """Consume decoded protocol records (drivers.protocol), in stream order.
+
+        Returns:
+            (poses, events) produced by the filter updates these records completed.
+        """
+        from drivers.protocol import ImuSample
+
+        if not records:
+            return [], []
+        if self._t0_us is None:
+            self._t0_us = int(records[0].t_us)
+            self.averager.set_origin(self._t0_us)
+        imu = [r for r in records if type(r) is ImuSample]
+        if len(imu) != len(records):
+            self._pending.extend(r for r in records if type(r) is not ImuSample)
+        if imu:
+            n = len(imu)
+            self.averager.add(
+                np.fromiter(map(attrgetter("t_us"), imu), np.int64, n),
+                np.fromiter(map(attrgetter("sensor"), imu), np.int64, n),
+                np.fromiter(map(attrgetter("flags"), imu), np.int64, n),
+                np.array(list(map(attrgetter("accel"), imu)), dtype=float),
+                np.array(list(map(attrgetter("gyro"), imu)), dtype=float),
+                np.array(list(map(attrgetter("accel_raw"), imu)), dtype=np.int64),
+            )
+        return self._run(self.averager.pop(now_us=float(records[-1].t_us)))
+
+    def flush(self) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+        """End of stream: finish the last updates and apply the remaining records."""
+        poses, events = self._run(self.averager.pop(flush=True))
+        while self._pending:
+            events.extend(self._apply(self._pending.popleft()))
+        return poses, events
+
+    def _run(self, bins: Bins) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+        poses: list[dict[str, Any]] = []
+        events: list[dict[str, Any]] = []
+        self.stats["late_samples"] = self.averager.late_samples
+        period = self.averager.period_us
+        for k in range(len(bins)):
+            end_us = self._t0_us + (bins.index[k] + 1) * period
+            while self._pending and self._pending[0].t_us < end_us:
+                events.extend(self._apply(self._pending.popleft()))
+            pose = self._step(bins, k, events)
+            if pose is not None:
+                poses.append(pose)
+        return poses, events
+
+    # ------------------------------------------------------------------ records
+
+    def _t(self, t_us: float) -> float:
+        return (float(t_us) - self._t0_us) * 1e-6
+
+    def _apply(self, rec) -> list[dict[str, Any]]:
+        """A non-IMU record: events, encoders, device info, status."""
+        from drivers.protocol import DeviceInfo, EncoderCount, Event, Status
+
+        t_s = self._t(rec.t_us)
+        out: list[dict[str, Any]] = []
+        if type(rec) is EncoderCount:
+            alpha = float(self.filter.x[1]) if self.mode == "on" else 0.0
+            self.encoders.count(rec.channel, rec.count, alpha)
+        elif type(rec) is Event:
+            out.extend(self._device_event(rec, t_s))
+        elif type(rec) is DeviceInfo:
+            self.encoders.set_ticks_per_m(rec.encoder_ticks_per_m)
+        elif type(rec) is Status:
+            for i, bit in _STATUS_NOT_RESPONDING.items():
+                if i in self._health:
+                    self._health[i].device_says_down = bool(rec.error_bits & bit)
+        return out
+
+    def _device_event(self, rec, t_s: float) -> list[dict[str, Any]]:
+        out: list[dict[str, Any]] = []
+        if rec.code == _EVENT_INDEX:
+            out.append(make_event(t_s, "index"))
+            if self._track is not None:
+                self._track += 1
+            if self._is_still():
+                self._still_capture_pending = True
+        elif rec.code == _EVENT_SCAN_START:
+            out.append(make_event(t_s, "scan_start"))
+            self._scanning = True
+            self._track = 0 if self._track is None else self._track + 1
+        elif rec.code == _EVENT_SCAN_STOP:
+            out.append(make_event(t_s, "scan_stop"))
+            self._scanning = False
+        elif rec.code == _EVENT_CONTACT:
+            value = int(rec.value)
+            out.append(make_event(t_s, "contact", value=value))
+            prev = self._contact
+            self._contact = value
+            self._contact_t_s = t_s
+            if value == 0 and prev != 0 and self.mode == "on":
+                out.append(self._lift(t_s, "contact"))
+        return out
+
+    # ------------------------------------------------------------------ one update
+
+    def _step(self, b: Bins, k: int, events: list[dict[str, Any]]) -> dict[str, Any] | None:
+        dt = self.dt
+        t_s = self._t(b.t_us[k])
+        self._t_s = t_s
+        flags: list[str] = []
+        self._health_step(b, k, t_s, events)
+        self._rate_step(b, k)
+        usable = tuple(
+            s for s in self.sensor_ids if self._health[s].fault is None and b.n_accel[k, s] > 0
+        )
+        saturated = any(bool(b.saturated[k, s]) for s in self.sensor_ids)
+        if saturated:
+            flags.append("saturated")
+        if any(self._health[s].fault is not None for s in self.sensor_ids):
+            flags.extend(f"{SENSOR_NAMES[s]}_{self._health[s].fault}" for s in self.sensor_ids if self._health[s].fault)
+
+        # gyro: mean of the healthy sensors, body frame, bias removed
+        gyro_s = [s for s in self.sensor_ids if self._health[s].fault is None and b.n_gyro[k, s] > 0]
+        w_raw = None
+        if gyro_s:
+            w_raw = np.mean([self.mounts[s] @ b.gyro[k, s] for s in gyro_s], axis=0)
+        w_body = None if w_raw is None else w_raw - self._gyro_bias
+        if w_body is None:
+            flags.append("no_gyro")
+
+        # accelerometers: readings, body-frame mean, magnitude, vibration
+        z_parts = [b.accel[k, s] for s in usable]
+        f_body = np.mean([self.mounts[s] @ b.accel[k, s] for s in usable], axis=0) if usable else None
+        mag_err = abs(float(np.linalg.norm(f_body)) - self.g) if usable else math.inf
+        vib = max((float(b.accel_var[k, s]) for s in usable), default=math.inf)
+        quasi_static = mag_err < 0.03 * self.g and vib < 0.05
+        if usable:
+            self._no_accel_s = 0.0
+        else:
+            self._no_accel_s += dt
+
+        self._still_step(usable, b, k, w_body, mag_err, vib, t_s, w_raw)
+
+        # ---- mode machine
+        if self.mode == "on" and self._reacquire:
+            self._reacquire = False
+            if not self._try_acquire(usable, b, k, t_s, events, carried=self._current_rotation_or_none()):
+                self.mode = "off"
+        if self.mode in ("init", "off"):
+            if self._carrier is not None and w_body is not None:
+                self._carrier.rotate(w_body, dt)
+            if self._can_place(quasi_static, w_body, t_s) and usable:
+                carried = None if self._carrier is None else self._carrier.r_pb
+                self._try_acquire(usable, b, k, t_s, events, carried=carried)
+        elif self.mode == "on":
+            self._filter_step(usable, b, k, w_body, mag_err, quasi_static, z_parts, t_s, events, flags)
+
+        if self._still_capture_pending:
+            self._still_capture_pending = False
+            ev = self._still_capture_event(t_s)
+            if ev is not None:
+                events.append(ev)
+        if not self._placed_once:
+            return None
+        return self._pose(t_s, usable, flags)
+
+    def _current_rotation_or_none(self) -> np.ndarray | None:
+        return None if self._carrier is None else self._carrier.r_pb
+
+    def _can_place(self, quasi_static: bool, w_body, t_s: float) -> bool:
+        if self._contact == 0:
+            return False
+        rate = 0.0 if w_body is None else float(np.linalg.norm(w_body))
+        calm = quasi_static and rate < 20 * DEG
+        if self._contact == 1 and t_s - self._contact_t_s < float(self.p["settle_s"]):
+            return False
+        if self.mode == "init":
+            return calm or (self._contact == 1 and t_s - self._contact_t_s > 0.5)
+        # after a lift without a contact switch: wait until calm for settle_s
+        self._quiet_s = self._quiet_s + self.dt if calm else 0.0
+        return self._quiet_s >= float(self.p["settle_s"]) or (self._contact == 1 and calm)
+
+    def _try_acquire(self, usable, b: Bins, k: int, t_s: float, events, carried) -> bool:
+        if not usable:
+            return False
+        readings = {s: b.accel[k, s] for s in usable}
+        sigma = max(float(self.p["accel_noise_mps2"]), 1e-4)
+        try:
+            omega, alpha, cov, _ = self.acquirer.acquire(readings, sigma, carried)
+        except (EstimationError, GeometryError) as exc:
+            log.debug("acquisition failed at t=%.3f s: %s", t_s, exc)
+            return False
+        init_std = float(self.p["acquire_std_deg"]) * DEG
+        self.filter.initialize(omega, alpha, cov + np.eye(2) * init_std**2, rate_std=0.3)
+        was = self.mode
+        self.mode = "on"
+        self._carrier = None
+        self._gated_s = 0.0
+        self._off_angle = 0.0
+        self.stats["acquisitions"] += 1
+        if was == "on":
+            self.stats["reacquisitions"] += 1
+            return True
+        self._placed_once = True
+        self._placed_t_s = t_s
+        events.append(
+            make_event(t_s, "placed", omega_deg=round(math.degrees(omega) % 360.0, 3), alpha_deg=round(math.degrees(alpha), 3))
+        )
+        return True
+
+    def _lift(self, t_s: float, reason: str) -> dict[str, Any]:
+        self._carrier = OrientationCarrier(body_rotation(self.filter.x[1], self.filter.x[0], self.probe, self.pipe))
+        self.mode = "off"
+        self._quiet_s = 0.0
+        self.stats["lifts"] += 1
+        return make_event(t_s, "lifted", reason=reason)
+
+    def _filter_step(self, usable, b, k, w_body, mag_err, quasi_static, z_parts, t_s, events, flags) -> None:
+        f = self.filter
+        p = self.p
+        dt = self.dt
+        rate = 0.0 if w_body is None else float(np.linalg.norm(w_body))
+        bias_std = (p["gyro_bias_std_dps"] if self._bias_learnt_s < 1.0 else 0.1 * p["gyro_bias_std_dps"]) * DEG
+        rate_std = math.sqrt((p["gyro_noise_dps"] * DEG) ** 2 + bias_std**2 + (0.01 * rate) ** 2)
+        try:
+            off = f.predict(dt, w_body, rate_std)
+        except GeometryError:
+            self._reacquire = True
+            return
+        # off-model rotation (lift, tilt): leaky integral of the rate the pipe model cannot make
+        self._off_angle = self._off_angle * math.exp(-dt / 0.5) + off * dt
+        if self._contact != 1 and self._off_angle > float(p["off_model_deg"]) * DEG:
+            events.append(self._lift(t_s, "off_model"))
+            return
+        if w_body is not None:
+            _, _ = None, None
+            rates = f.x[2:4]
+            if usable:
+                g_mat, _ = f.rate_map.matrix(float(f.x[1]))
+                self.incline.add(np.mean([self.mounts[s] @ b.accel[k, s] for s in usable], axis=0), w_body, rates, g_mat[:, 1], dt)
+        if not usable:
+            return
+        z = np.concatenate(z_parts)
+        r_var = np.empty(z.size)
+        base = float(p["accel_noise_mps2"]) ** 2
+        k_motion = float(p["motion_noise_mps2_per_radps"])
+        for j, s in enumerate(usable):
+            mag = abs(float(np.linalg.norm(b.accel[k, s])) - self.g)
+            n = max(int(b.n_accel[k, s]), 1)
+            r_var[3 * j : 3 * j + 3] = base + float(b.accel_var[k, s]) / n + mag**2 + (k_motion * rate) ** 2
+        self.stats["updates"] += 1
+        try:
+            res = f.update(z, usable, r_var)
+        except (GeometryError, np.linalg.LinAlgError):
+            self._reacquire = True
+            return
+        if res.accepted:
+            self.stats["accepted"] += 1
+            self._gated_s = 0.0
+        else:
+            self.stats["gated"] += 1
+            self._gated_s += dt
+            flags.append("gated")
+            if self._gated_s > float(p["reacquire_after_s"]) and quasi_static and rate < 5 * DEG:
+                # diverged: the readings are still and steady yet disagree with the filter
+                self._carrier = OrientationCarrier(body_rotation(f.x[1], f.x[0], self.probe, self.pipe))
+                self._reacquire = True
+                flags.append("reacquired")
+
+    # ------------------------------------------------------------------ health, still, rates
+
+    def _health_step(self, b: Bins, k: int, t_s: float, events) -> None:
+        dt = self.dt
+        any_data = bool(b.n_total[k].sum() > 0)
+        for s, h in self._health.items():
+            name = SENSOR_NAMES[s]
+            n = int(b.n_total[k, s])
+            h.silent_s = 0.0 if n > 0 else h.silent_s + dt
+            h.frozen_s = h.frozen_s + dt if bool(b.frozen[k, s]) else (h.frozen_s if n == 0 else 0.0)
+            reason = None
+            if h.device_says_down:
+                reason = "not_responding"
+            elif h.silent_s > float(self.p["silent_after_s"]) and any_data:
+                reason = "silent"
+            elif h.frozen_s > float(self.p["stuck_after_s"]):
+                reason = "stuck"
+            if reason is not None:
+                h.good_s = 0.0
+                if h.fault is None:
+                    h.fault = reason
+                    self.stats["sensor_faults"] += 1
+                    events.append(make_event(t_s, "sensor_fault", sensor=name, reason=reason))
+            elif h.fault is not None:
+                h.good_s += dt if n > 0 and not bool(b.frozen[k, s]) else 0.0
+                if h.good_s >= float(self.p["sensor_back_after_s"]):
+                    h.fault = None
+                    events.append(make_event(t_s, "sensor_back", sensor=name))
+
+    def _rate_step(self, b: Bins, k: int) -> None:
+        w = self._rate_window
+        w[0] += self.dt
+        w[1] += int(b.n_total[k, 0])
+        w[2] += int(b.n_total[k, 1])
+        if w[0] >= 1.0 - 1e-9:
+            self._rates = {"s0": round(w[1] / w[0], 1), "s1": round(w[2] / w[0], 1), "pose": self.rate_hz}
+            self._rate_window = [0.0, 0, 0]
+
+    def _still_step(self, usable, b, k, w_body, mag_err, vib, t_s, w_raw) -> None:
+        rate = math.inf if w_body is None else float(np.linalg.norm(w_body))
+        still = bool(usable) and mag_err < 0.02 * self.g and vib < 0.01 and rate < 2.0 * DEG
+        st = self._still
+        if still and st.n:
+            # the mean reading must also stay put (slow rotations pass the rate test)
+            ref = st.sums[usable[0]] / st.counts[usable[0]] if usable[0] in st.sums else None
+            if ref is not None and float(np.linalg.norm(b.accel[k, usable[0]] - ref)) > 0.05:
+                still = False
+        if not still:
+            if st.n:
+                st.reset(t_s)
+            return
+        if st.n == 0:
+            st.start_t_s = t_s
+        st.n += 1
+        st.time_s += self.dt
+        for s in usable:
+            st.sums[s] = st.sums.get(s, 0.0) + b.accel[k, s]
+            st.counts[s] = st.counts.get(s, 0) + 1
+        # gyro bias: the probe is still, the gyro should read zero
+        if w_raw is not None and st.time_s >= 0.3:
+            tau = 2.0 if self._bias_learnt_s < 2.0 else 10.0
+            self._gyro_bias += (w_raw - self._gyro_bias) * (self.dt / tau)
+            self._bias_learnt_s += self.dt
+            self.stats["gyro_bias_dps"] = [round(math.degrees(v), 4) for v in self._gyro_bias]
+
+    def _is_still(self) -> bool:
+        return self._still.time_s >= 0.2
+
+    # ------------------------------------------------------------------ still capture
+
+    def still_capture(self) -> dict[str, Any]:
+        """Average the current still period and solve the inverse: a
+        ``still_capture`` event carrying a pose record with its sigma.
+
+        Raises:
+            EstimationError: the probe is not on the pipe or not still.
+        """
+        ev = self._still_capture_event(self._t_s)
+        if ev is None:
+            raise EstimationError("still capture needs the probe on the pipe and held still for 0.2 s")
+        return ev
+
+    def _still_capture_event(self, t_s: float) -> dict[str, Any] | None:
+        st = self._still
+        if self.mode != "on" or st.time_s < 0.2 or not st.sums:
+            return None
+        readings = {s: st.sums[s] / st.counts[s] for s in st.sums}
+        n = min(st.counts.values())
+        sigma = float(self.p["accel_noise_mps2"]) / math.sqrt(n)
+        carried = body_rotation(self.filter.x[1], self.filter.x[0], self.probe, self.pipe)
+        try:
+            omega, alpha, cov, resid = self.acquirer.acquire(readings, max(sigma, 1e-5), carried)
+        except (EstimationError, GeometryError) as exc:
+            log.debug("still capture failed: %s", exc)
+            return None
+        sensors = tuple(sorted(readings))
+        save = self.filter.ukf.x.copy()
+        self.filter.ukf.x = np.array([omega, alpha, 0.0, 0.0])
+        floor = self.filter.floor_cov(float(self.p["accel_bias_std_mps2"]), sensors)
+        self.filter.ukf.x = save
+        cov = cov + floor
+        pose = self._make_pose(t_s, omega, alpha, cov, "ok", [], on_pipe=True, count=False)
+        return make_event(
+            t_s, "still_capture", pose=pose, duration_s=round(st.time_s, 3), samples=int(n), residual_mps2=round(resid, 5)
+        )
+
+    # ------------------------------------------------------------------ poses
+
+    def _pose(self, t_s: float, usable, flags: list[str]) -> dict[str, Any]:
+        f = self.filter
+        quality = "ok"
+        if self.mode != "on":
+            flags.insert(0, "lifted")
+            quality = "lost"
+            last = self._last_pose
+            omega, alpha = (f.x[0], f.x[1])
+            cov = np.diag([math.radians(last["omega_std_deg"]) ** 2, math.radians(last["alpha_std_deg"]) ** 2]) if last else np.eye(2)
+            pose = self._make_pose(t_s, omega, alpha, cov, quality, flags, on_pipe=False)
+            self._last_pose = pose
+            return pose
+        cov = f.P[:2, :2] + f.floor_cov(float(self.p["accel_bias_std_mps2"]), usable or self.sensor_ids)
+        omega_std = math.sqrt(cov[0, 0])
+        if self._no_accel_s > float(self.p["lost_after_s"]):
+            flags.append("no_accel")
+            quality = "lost"
+        elif omega_std > float(self.p["lost_std_deg"]) * DEG:
+            flags.append("uncertain")
+            quality = "lost"
+        rep = self.incline.report()
+        if rep.incline_rad is not None:
+            self.stats["incline_estimate_deg"] = round(math.degrees(rep.incline_rad), 3)
+            if rep.mismatch:
+                flags.append("incline_mismatch")
+        if quality == "ok" and (
+            len(usable) < len(self.sensor_ids) or "saturated" in flags or "no_gyro" in flags
+            or self._gated_s > 0.1 or "incline_mismatch" in flags
+        ):
+            quality = "degraded"
+            if len(usable) < len(self.sensor_ids) and not any(fl.startswith("s") and "_" in fl for fl in flags):
+                flags.append("one_sensor")
+            if self._gated_s > 0.1:
+                flags.append("motion")
+        pose = self._make_pose(t_s, f.x[0], f.x[1], cov, quality, flags, on_pipe=True)
+        self._last_pose = pose
+        return pose
+
+    def _make_pose(self, t_s, omega, alpha, cov, quality, flags, on_pipe, count: bool = True) -> dict[str, Any]:
+        enc = self.encoders.state
+        pose = make_pose(
+            t_s=t_s,
+            seq=self._seq if count else max(self._seq - 1, 0),
+            omega_rad=float(omega),
+            alpha_rad=float(alpha),
+            omega_std_rad=math.sqrt(max(float(cov[0, 0]), 0.0)),
+            alpha_std_rad=min(math.sqrt(max(float(cov[1, 1]), 0.0)), math.pi),
+            radius_m=self.pipe.radius_m,
+            quality=quality,
+            flags=flags,
+            axial_m=enc.axial_m,
+            encoder_ticks=enc.ticks,
+            on_pipe=on_pipe,
+            scanning=self._scanning,
+            track=self._track,
+            rates_hz=self._rates,
+            upstream_view=self.upstream_view,
+        )
+        if count:
+            self._seq += 1
+            self.stats["poses"] += 1
+        return pose

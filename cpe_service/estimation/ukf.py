@@ -1,0 +1,306 @@
+"""The pose filter: a UKF (filterpy) on the probe's clock angle and heading.
+
+State ``x = [omega, alpha, omega_dot, alpha_dot]`` (rad, rad, rad/s, rad/s):
+
+* Prediction is driven by the gyroscope.  On the pipe the body orientation
+  is ``R_PB(alpha, omega) = Rx(omega) R0(alpha)``, so the body angular rate
+  is ``w_B = omega_dot * a(alpha) + alpha_dot * c(alpha)`` with
+  ``a = R0^T x_P`` (the pipe axis seen from the body) and
+  ``c = vee(R0^T dR0/dalpha)`` (the body normal for a small probe).  The
+  averaged gyro of an update is mapped onto ``(omega_dot, alpha_dot)`` by
+  least squares on ``G = [a c]``; the angles integrate the rates with the
+  trapezoid rule.  Without a gyro the model is constant-velocity.
+* The measurement is the forward model (:mod:`cpe_service.geometry`) for
+  every active accelerometer through its mount: 6 values with both sensors,
+  3 with one.
+* Angles are circular: residual, mean and ``state_add`` functions wrap them,
+  so crossing 0/360 deg never counts a turn.  ``omega`` is kept in
+  [0, 2 pi), ``alpha`` in (-pi, pi].
+* Innovation gating: an update whose normalized innovation squared exceeds
+  the chi-square quantile of ``gate_sigma`` is rejected (taps, pushes).
+
+filterpy is imported when a filter is built (it pulls in scipy.stats).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..geometry import STANDARD_GRAVITY, Pipe, Probe, body_rotation, specific_force_body, specific_force_jacobian
+
+TWO_PI = 2.0 * math.pi
+
+
+def wrap_pi(a):
+    """Angle(s) in (-pi, pi] (rad)."""
+    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), TWO_PI)
+
+
+def _wrap(a: float) -> float:
+    # scalar (-pi, pi]; the filter's hot path
+    return math.pi - (math.pi - a) % TWO_PI
+
+
+def residual_x(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """State difference a - b (one state vector) with the two angles wrapped to (-pi, pi]."""
+    d = np.subtract(a, b)
+    d[0] = _wrap(d[0])
+    d[1] = _wrap(d[1])
+    return d
+
+
+def state_add(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
+    """x + dx (one state vector) with omega wrapped to [0, 2 pi) and alpha to (-pi, pi]."""
+    y = np.add(x, dx)
+    y[0] = y[0] % TWO_PI
+    y[1] = _wrap(y[1])
+    return y
+
+
+def _sigma_subtract(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    # filterpy builds sigma points as subtract(x, -U[k]) and subtract(x, U[k]).
+    return state_add(x, -np.asarray(y))
+
+
+def state_mean(sigmas: np.ndarray, wm: np.ndarray) -> np.ndarray:
+    """Weighted mean of sigma points: circular for the angles, linear for rates."""
+    x = wm @ sigmas
+    for i in (0, 1):
+        x[i] = math.atan2(float(wm @ np.sin(sigmas[:, i])), float(wm @ np.cos(sigmas[:, i])))
+    x[0] = x[0] % TWO_PI
+    return x
+
+
+def chi2_quantile(dof: int, z_sigma: float) -> float:
+    """Chi-square quantile matching a one-sided normal z (Wilson-Hilferty)."""
+    k = float(dof)
+    return k * (1.0 - 2.0 / (9.0 * k) + z_sigma * math.sqrt(2.0 / (9.0 * k))) ** 3
+
+
+class RateMap:
+    """Maps a body angular rate onto (omega_dot, alpha_dot) on the cylinder.
+
+    ``G(alpha) = [a c]`` depends on the heading only (Rx(omega) leaves the pipe
+    axis fixed), so it is cached and recomputed when alpha moves more than
+    ``tol_rad``.
+    """
+
+    def __init__(self, probe: Probe, pipe: Pipe, tol_rad: float = math.radians(0.25)) -> None:
+        self.probe = probe
+        self.pipe = pipe
+        self.tol = tol_rad
+        self._alpha: float | None = None
+        self._g = np.zeros((3, 2))
+        self._pinv = np.zeros((2, 3))
+
+    def matrix(self, alpha: float) -> tuple[np.ndarray, np.ndarray]:
+        """(G (3x2), pinv(G) (2x3)) at heading alpha (rad)."""
+        if self._alpha is None or abs(float(wrap_pi(alpha - self._alpha))) > self.tol:
+            h = 1e-6
+            r = body_rotation(np.array([alpha - h, alpha, alpha + h]), 0.0, self.probe, self.pipe)
+            a = r[1, 0, :]  # R0^T x_P: first row of R0
+            dr = (r[2] - r[0]) / (2.0 * h)
+            s = r[1].T @ dr  # skew: R0^T dR0/dalpha
+            c = np.array([s[2, 1], s[0, 2], s[1, 0]])
+            self._g = np.stack([a, c], -1)
+            self._pinv = np.linalg.pinv(self._g)
+            self._alpha = float(alpha)
+        return self._g, self._pinv
+
+    def pose_rates(self, alpha: float, w_body: np.ndarray) -> tuple[np.ndarray, float]:
+        """((omega_dot, alpha_dot) rad/s, |off-model rate| rad/s) for a body rate w_B."""
+        g, pinv = self.matrix(alpha)
+        rates = pinv @ w_body
+        off = float(np.linalg.norm(w_body - g @ rates))
+        return rates, off
+
+
+@dataclass
+class UpdateResult:
+    """What one accelerometer update did."""
+
+    nis: float  # normalized innovation squared
+    threshold: float  # gate (chi-square quantile)
+    accepted: bool
+    dof: int
+
+
+class PoseFilter:
+    """UKF on ``[omega, alpha, omega_dot, alpha_dot]`` for one probe on one pipe.
+
+    Args:
+        probe, pipe: geometry (SI).
+        mounts: R_BS of each sensor, by sensor index.
+        g: gravity (m/s^2).
+        gate_sigma: innovation gate as a normal z (e.g. 4).
+    """
+
+    def __init__(
+        self,
+        probe: Probe,
+        pipe: Pipe,
+        mounts: dict[int, np.ndarray],
+        g: float = STANDARD_GRAVITY,
+        gate_sigma: float = 4.0,
+    ) -> None:
+        from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+        self.probe = probe
+        self.pipe = pipe
+        self.mounts = {k: np.asarray(v, dtype=float) for k, v in mounts.items()}
+        self.g = float(g)
+        self.gate_sigma = float(gate_sigma)
+        self.rate_map = RateMap(probe, pipe)
+        points = MerweScaledSigmaPoints(4, alpha=1.0, beta=2.0, kappa=0.0, subtract=_sigma_subtract)
+        self.ukf = UnscentedKalmanFilter(
+            dim_x=4,
+            dim_z=6,
+            dt=0.01,
+            hx=self._hx_row,
+            fx=self._fx,
+            points=points,
+            x_mean_fn=state_mean,
+            residual_x=residual_x,
+            state_add=state_add,
+        )
+        self._gates = {k: chi2_quantile(k, self.gate_sigma) for k in (3, 6)}
+        self._floor_cache: tuple | None = None
+        self._floor_tol = math.radians(0.2)
+
+    # ------------------------------------------------------------------ models
+
+    @staticmethod
+    def _fx(x: np.ndarray, dt: float, rates: np.ndarray | None = None) -> np.ndarray:
+        """State transition over dt (s).
+
+        With gyro-derived rates u: angles += dt (rate_prev + u)/2 (trapezoid),
+        rates = u.  Without: angles += dt rate (constant velocity).
+        """
+        y = x.copy()
+        if rates is None:
+            # x_k+1 = x_k + dt * xdot_k
+            y[0:2] = x[0:2] + dt * x[2:4]
+        else:
+            # x_k+1 = x_k + dt * (xdot_k + u_k+1) / 2 ; xdot_k+1 = u_k+1
+            y[0:2] = x[0:2] + 0.5 * dt * (x[2:4] + rates)
+            y[2:4] = rates
+        y[0] = y[0] % TWO_PI
+        y[1] = _wrap(y[1])
+        return y
+
+    @staticmethod
+    def _hx_row(x: np.ndarray, rows) -> np.ndarray:
+        # The measurement sigmas are computed in one vectorized batch by
+        # measure() (same order as ukf.sigmas_f); filterpy asks for them one
+        # point at a time, so hand them over in order.
+        return next(rows)
+
+    def measure(self, sigmas: np.ndarray, sensors: tuple[int, ...]) -> np.ndarray:
+        """Forward model for state rows (N, 4): (N, 3*len(sensors)) m/s^2."""
+        f_b = specific_force_body(sigmas[:, 1], sigmas[:, 0], self.probe, self.pipe, self.g)
+        return np.concatenate([f_b @ self.mounts[s] for s in sensors], axis=-1)
+
+    # ------------------------------------------------------------------ API
+
+    def initialize(self, omega: float, alpha: float, cov_angles: np.ndarray, rate_std: float = 0.2) -> None:
+        """Start at (omega, alpha) rad with a 2x2 covariance (rad^2) and rates 0 +- rate_std."""
+        self.ukf.x = np.array([omega % TWO_PI, _wrap(alpha), 0.0, 0.0])
+        p = np.zeros((4, 4))
+        p[:2, :2] = cov_angles
+        p[2, 2] = p[3, 3] = rate_std**2
+        self.ukf.P = p
+        self.ukf.x_post = self.ukf.x.copy()
+        self.ukf.P_post = p.copy()
+
+    @property
+    def x(self) -> np.ndarray:
+        return self.ukf.x
+
+    @property
+    def P(self) -> np.ndarray:
+        return self.ukf.P
+
+    def predict(self, dt: float, w_body: np.ndarray | None, rate_std: float, accel_std: float = 2.0) -> float:
+        """Prior over dt (s) from the body rate w_B (rad/s, bias removed) or none.
+
+        Args:
+            rate_std: 1-sigma of the gyro-derived pose rates (rad/s): noise,
+                bias uncertainty, off-model motion.
+            accel_std: angular acceleration 1-sigma (rad/s^2) for the
+                constant-velocity model without a gyro.
+        Returns:
+            the off-model body rate (rad/s, 0 without a gyro).
+        """
+        q = np.zeros((4, 4))
+        off = 0.0
+        if w_body is not None:
+            rates, off = self.rate_map.pose_rates(float(self.ukf.x[1]), w_body)
+            var = rate_std**2 + off**2
+            # angle noise from the integrated rate noise: (dt * sigma)^2 ; rates: sigma^2
+            q[0, 0] = q[1, 1] = (dt**2) * var
+            q[2, 2] = q[3, 3] = var
+            q[0, 2] = q[2, 0] = q[1, 3] = q[3, 1] = 0.5 * dt * var
+            self.ukf.Q = q
+            self.ukf.predict(dt=dt, rates=rates)
+        else:
+            var = accel_std**2
+            # white angular acceleration: discrete Wiener process
+            q[0, 0] = q[1, 1] = dt**4 / 4.0 * var
+            q[0, 2] = q[2, 0] = q[1, 3] = q[3, 1] = dt**3 / 2.0 * var
+            q[2, 2] = q[3, 3] = dt**2 * var
+            self.ukf.Q = q
+            self.ukf.predict(dt=dt)
+        self.ukf.P = 0.5 * (self.ukf.P + self.ukf.P.T)
+        return off
+
+    def update(self, z: np.ndarray, sensors: tuple[int, ...], r_var: np.ndarray, force: bool = False) -> UpdateResult:
+        """Correct with accelerometer readings z (3 per sensor, m/s^2, sensor frames).
+
+        Args:
+            r_var: per-component measurement variance (m/s^2)^2, len(z).
+            force: skip the gate (used right after acquisition).
+        """
+        ukf = self.ukf
+        h = self.measure(ukf.sigmas_f, sensors)
+        dof = h.shape[1]
+        # predicted measurement and innovation covariance (unscented transform)
+        zp = ukf.Wm @ h
+        dz = h - zp
+        s = (dz.T * ukf.Wc) @ dz + np.diag(r_var)
+        y = z - zp
+        # NIS = y^T S^-1 y
+        nis = float(y @ np.linalg.solve(s, y))
+        gate = self._gates.get(dof) or chi2_quantile(dof, self.gate_sigma)
+        if not force and nis > gate:
+            ukf.x_post = ukf.x.copy()
+            ukf.P_post = ukf.P.copy()
+            return UpdateResult(nis, gate, False, dof)
+        ukf.update(z, R=np.diag(r_var), hx=self._hx_row, rows=iter(h))
+        ukf.P = 0.5 * (ukf.P + ukf.P.T)
+        return UpdateResult(nis, gate, True, dof)
+
+    def floor_cov(self, bias_std: float, sensors: tuple[int, ...]) -> np.ndarray:
+        """Angle covariance (rad^2, 2x2 [omega, alpha]) from an unknown constant
+        accelerometer offset of ``bias_std`` per axis: ``bias_std^2 (J^T J)^-1``
+        with J the stacked Jacobian of the active sensors."""
+        if not sensors:
+            return np.full((2, 2), np.inf)
+        w, a = float(self.ukf.x[0]), float(self.ukf.x[1])
+        key = (sensors, bias_std)
+        c = self._floor_cache
+        if c is not None and c[0] == key and abs(_wrap(w - c[1])) < self._floor_tol and abs(_wrap(a - c[2])) < self._floor_tol:
+            return c[3]
+        _, j = specific_force_jacobian(a, w, self.probe, self.pipe, self.g)
+        jj = np.zeros((2, 2))
+        for s in sensors:
+            js = self.mounts[s].T @ j  # columns: d/dalpha, d/domega
+            jj += js.T @ js
+        # reorder to [omega, alpha]
+        jj = jj[::-1, ::-1]
+        jj += np.eye(2) * 1e-9
+        out = bias_std**2 * np.linalg.inv(jj)
+        self._floor_cache = (key, w, a, out)
+        return out
