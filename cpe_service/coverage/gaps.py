@@ -1,0 +1,113 @@
+"""Gaps: connected uncovered regions of the region of interest.
+
+The ROI is cut out of the grid as a window of rows (arc, starting at the ROI's
+first row, possibly passing 12:00) and columns (axial).  Uncovered cells are
+labelled with :func:`scipy.ndimage.label`, 8-connected (cells touching at a
+corner belong to one gap, so a thin diagonal sliver between two skewed tracks
+is one gap, not a row of specks).  When the ROI spans the whole circumference
+the first and last rows are neighbours too: labels that meet across 12:00 are
+merged, so a gap straddling 12:00 is reported once.
+
+Specks are ignored: a region of fewer than :data:`MIN_GAP_CELLS` cells (one
+isolated cell, a quantization artefact where two band edges just touch) is
+not a gap.  Anything larger is reported, largest first.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+#: Smallest region (cells) reported as a gap.
+MIN_GAP_CELLS = 2
+
+
+@dataclass(frozen=True)
+class Gap:
+    """A gap in grid units of the ROI window.
+
+    ``row0``/``row1`` are window rows, unwrapped (``row1`` may exceed the
+    window height for a gap that crosses 12:00 in a full-circumference ROI);
+    the range is ``[row0, row1)`` and ``[col0, col1)``.
+    """
+
+    row0: int
+    row1: int
+    col0: int
+    col1: int
+    cells: int
+
+
+def _merge_wrapped(labels: np.ndarray, n: int) -> np.ndarray:
+    """Union labels that touch across the first/last row (8-connected); returns a map old -> root."""
+    parent = np.arange(n + 1)
+
+    def find(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    top, bottom = labels[0], labels[-1]
+    pairs = set()
+    for shift in (-1, 0, 1):
+        b = np.roll(bottom, shift)
+        if shift == 1:
+            b[0] = 0
+        elif shift == -1:
+            b[-1] = 0
+        both = (top > 0) & (b > 0)
+        pairs.update(zip(top[both].tolist(), b[both].tolist()))
+    for a, b in pairs:
+        ra, rb = find(a), find(b)
+        if ra != rb:
+            parent[max(ra, rb)] = min(ra, rb)
+    return np.array([find(i) for i in range(n + 1)])
+
+
+def find_gaps(uncovered: np.ndarray, wrap_rows: bool) -> list[Gap]:
+    """Connected uncovered regions of a (rows, cols) boolean window.
+
+    Args:
+        uncovered: True where a cell is not covered.
+        wrap_rows: the window is the whole circumference (row 0 follows the last row).
+
+    Returns:
+        Gaps of at least :data:`MIN_GAP_CELLS` cells, largest first.
+    """
+    from scipy import ndimage
+
+    if uncovered.size == 0 or not uncovered.any():
+        return []
+    labels, n = ndimage.label(uncovered, structure=np.ones((3, 3), dtype=bool))
+    rows_n = uncovered.shape[0]
+    if wrap_rows and rows_n > 1 and n > 1:
+        root = _merge_wrapped(labels, n)
+        labels = root[labels]
+    rr, cc = np.nonzero(labels)
+    lab = labels[rr, cc]
+    order = np.argsort(lab, kind="stable")
+    rr, cc, lab = rr[order], cc[order], lab[order]
+    ids, starts, counts = np.unique(lab, return_index=True, return_counts=True)
+    gaps: list[Gap] = []
+    for s0, cnt in zip(starts.tolist(), counts.tolist()):
+        if cnt < MIN_GAP_CELLS:
+            continue
+        r, c = rr[s0 : s0 + cnt], cc[s0 : s0 + cnt]
+        row_set = np.unique(r)
+        if wrap_rows and row_set.size < rows_n:
+            # start the row range after the largest run of rows the gap does not touch
+            nxt = np.roll(row_set, -1)
+            step = np.mod(nxt - row_set, rows_n)
+            step[step == 0] = rows_n
+            i = int(np.argmax(step))
+            row0 = int(nxt[i])
+            row1 = row0 + int(rows_n - step[i] + 1)
+        elif wrap_rows:
+            row0, row1 = 0, rows_n
+        else:
+            row0, row1 = int(row_set[0]), int(row_set[-1]) + 1
+        gaps.append(Gap(row0, row1, int(c.min()), int(c.max()) + 1, int(cnt)))
+    gaps.sort(key=lambda g: (-g.cells, g.col0, g.row0))
+    return gaps
