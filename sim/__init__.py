@@ -76,9 +76,12 @@ def simulate(name: str, seed: int = 0, duration_s: float | None = None, **params
         GeometryError: a probe that cannot rest on the pipe.
     """
     scn = _scenarios.build(name, seed=seed, duration_s=duration_s, **params)
-    capture, truth = generator(scn, seed).run(scn.duration_s)
+    gen = generator(scn, seed)
+    capture, truth = gen.run(scn.duration_s)
     errors = {i: u.report(0.5 * scn.duration_s) for i, u in scn.units.items()}
     meta = {"scenario": name, "seed": seed, "duration_s": scn.duration_s, **scn.meta}
+    if any(gen.fault_counts.values()):
+        meta["faults_injected"] = dict(gen.fault_counts)
     if scn.encoder_spec is not None:
         meta["encoder"] = {
             "ticks_per_m": scn.encoder_spec.ticks_per_m,

@@ -43,35 +43,49 @@ def smoothstep(s: np.ndarray) -> np.ndarray:
     return s * s * s * (10.0 + s * (-15.0 + 6.0 * s))
 
 
+def _ramp_integral(s: np.ndarray) -> np.ndarray:
+    """Integral of smoothstep from 0 to s: 0 before, 2.5 s^4 - 3 s^5 + s^6 on [0, 1], then s - 0.5."""
+    c = np.clip(s, 0.0, 1.0)
+    inside = c**4 * (2.5 + c * (-3.0 + c))
+    return np.where(s > 1.0, s - 0.5, inside)
+
+
 @dataclass
 class Channel:
     """One scalar coordinate of a trajectory as a function of time.
 
-    ``x(t) = start + sum_k delta_k * smoothstep((t - t0_k) / dur_k)
+    ``x(t) = start + sum_k delta_k * step_k(t)
     + sum_j amp_j * w_j(t) * sin(2 pi f_j t + phase_j)``, with ``w_j`` a smooth
     window that is 1 on ``[on_j, off_j]`` and ramps over ``ramp_j`` seconds.
+    A step is either minimum-jerk over its duration (``ramp = 0``) or a cruise:
+    constant speed between minimum-jerk speed ramps of ``ramp`` seconds
+    (speed ``delta / (dur - ramp)``).
     """
 
     start: float = 0.0
-    steps: list[tuple[float, float, float]] = field(default_factory=list)  # (t0, dur, delta)
+    steps: list[tuple[float, float, float, float]] = field(default_factory=list)  # (t0, dur, delta, ramp)
     waves: list[tuple[float, float, float, float, float, float]] = field(default_factory=list)
     # (amp, freq_hz, phase_rad, on_s, off_s, ramp_s)
 
-    def add_step(self, t0: float, dur: float, delta: float) -> None:
+    def add_step(self, t0: float, dur: float, delta: float, ramp: float = 0.0) -> None:
         if delta != 0.0:
-            self.steps.append((float(t0), max(float(dur), 1e-6), float(delta)))
+            dur = max(float(dur), 1e-6)
+            self.steps.append((float(t0), dur, float(delta), min(max(float(ramp), 0.0), 0.5 * dur)))
 
     def add_wave(self, amp: float, freq_hz: float, phase: float, on_s: float, off_s: float, ramp_s: float = 0.5) -> None:
         self.waves.append((float(amp), float(freq_hz), float(phase), float(on_s), float(off_s), max(float(ramp_s), 1e-3)))
 
     def end_value(self) -> float:
-        return self.start + sum(d for _, _, d in self.steps)
+        return self.start + sum(st[2] for st in self.steps)
 
     def __call__(self, t: np.ndarray) -> np.ndarray:
         t = np.asarray(t, dtype=float)
         x = np.full(t.shape, self.start)
-        for t0, dur, delta in self.steps:
-            x += delta * smoothstep((t - t0) / dur)
+        for t0, dur, delta, ramp in self.steps:
+            if ramp > 0.0:
+                x += delta / (dur - ramp) * ramp * (_ramp_integral((t - t0) / ramp) - _ramp_integral((t - t0 - dur + ramp) / ramp))
+            else:
+                x += delta * smoothstep((t - t0) / dur)
         for amp, f, ph, on, off, ramp in self.waves:
             w = smoothstep((t - on) / ramp) * (1.0 - smoothstep((t - off) / ramp))
             x += amp * w * np.sin(2.0 * np.pi * f * t + ph)
@@ -248,3 +262,58 @@ def sensor_motion(
     w = np.einsum("nji,njk->nik", r0, dr)
     rate = 0.5 * np.stack([w[:, 2, 1] - w[:, 1, 2], w[:, 0, 2] - w[:, 2, 0], w[:, 1, 0] - w[:, 0, 1]], -1)
     return Motion(r0, p[:, 2], f_b, rate)
+
+
+class FreeTrajectory(Trajectory):
+    """The probe held in the air (never on the pipe): keyframe orientations
+    ``R_PB`` held still over given windows, turned between them by a
+    minimum-jerk slerp while raised along a smooth arc.
+
+    Args:
+        rotations: (K, 3, 3) orientations R_PB.
+        holds: (K, 2) start and end (s) of each still window, increasing.
+        position_m: where M is held (P, m).
+        rise_m: height of the arc between holds.
+    """
+
+    def __init__(self, rotations: np.ndarray, holds: np.ndarray, position_m, duration_s: float, rise_m: float = 0.03) -> None:
+        from scipy.spatial.transform import Rotation
+
+        self.rotations = np.asarray(rotations, dtype=float)
+        self.holds = np.asarray(holds, dtype=float)
+        self.position_m = np.asarray(position_m, dtype=float)
+        self.duration_s = float(duration_s)
+        self.rise_m = float(rise_m)
+        rel = np.einsum("kji,kjl->kil", self.rotations[:-1], self.rotations[1:])
+        self._rotvec = Rotation.from_matrix(rel).as_rotvec() if len(rel) else np.zeros((0, 3))
+        self._rotation = Rotation
+
+    def _segment(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        # index of the last hold started at or before t, and progress of the turn after it
+        k = np.clip(np.searchsorted(self.holds[:, 0], t, side="right") - 1, 0, len(self.holds) - 1)
+        end = self.holds[k, 1]
+        nxt = self.holds[np.minimum(k + 1, len(self.holds) - 1), 0]
+        span = np.maximum(nxt - end, 1e-9)
+        u = np.where(k < len(self.holds) - 1, (t - end) / span, 0.0)
+        return k, np.clip(u, 0.0, 1.0)
+
+    def pose(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        t = np.asarray(t, dtype=float)
+        k, u = self._segment(t.reshape(-1))
+        s = smoothstep(u)
+        base = self.rotations[k]
+        if len(self._rotvec):
+            vec = self._rotvec[np.minimum(k, len(self._rotvec) - 1)] * s[:, None]
+            turn = self._rotation.from_rotvec(vec).as_matrix()
+        else:
+            turn = np.broadcast_to(np.eye(3), base.shape)
+        r = base @ turn
+        m = np.broadcast_to(self.position_m, (len(k), 3)).copy()
+        m[:, 2] += self.rise_m * np.sin(np.pi * s)
+        return r.reshape(t.shape + (3, 3)), m.reshape(t.shape + (3,))
+
+    def truth(self, t: np.ndarray) -> dict[str, np.ndarray]:
+        t = np.asarray(t, dtype=float)
+        nan = np.full(t.shape, np.nan)
+        return {"alpha_rad": nan, "omega_rad": nan.copy(), "axial_m": np.full(t.shape, self.position_m[0]),
+                "on_pipe": np.zeros(t.shape, dtype=bool)}

@@ -33,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from cpe_service.errors import ConfigurationError
-from cpe_service.geometry import Pipe, Probe
+from cpe_service.geometry import STANDARD_GRAVITY, Pipe, Probe
 from cpe_service.mounts import parse_mount
 from drivers import protocol as proto
 
@@ -120,14 +120,15 @@ class Script:
         self.t += dt
         return self
 
-    def move(self, dt: float, at: float | None = None, **targets_deg_mm: float) -> "Script":
+    def move(self, dt: float, at: float | None = None, ramp: float = 0.0, **targets_deg_mm: float) -> "Script":
         """Move channels to absolute targets (alpha_deg, omega_deg, axial_mm, lift_mm)
-        over ``dt`` seconds, starting at ``at`` (default: now); the clock advances."""
+        over ``dt`` seconds, starting at ``at`` (default: now); the clock advances.
+        ``ramp`` > 0: cruise at constant speed between speed ramps of ``ramp`` s."""
         t0 = self.t if at is None else at
         for key, target in targets_deg_mm.items():
             name, unit = key.rsplit("_", 1)
             si = math.radians(target) if unit == "deg" else target * 1e-3
-            self.ch[name].add_step(t0, dt, si - self.ch[name].end_value())
+            self.ch[name].add_step(t0, dt, si - self.ch[name].end_value(), ramp)
         self.t = max(self.t, t0 + dt)
         return self
 
@@ -308,24 +309,8 @@ STATIC_POSES = [(0, 120), (0, 45), (0, 300), (45, 90), (-45, 200), (90, 30), (0,
 @scenario("static", "placements held still 4 s each at various (alpha, omega), carried between (thesis ch. 5)",
           hold_s=4.0, carry_s=2.5)
 def _static(name, p, seed, duration_s):
-    duration_s = duration_s or 30.0
-    a0, w0 = STATIC_POSES[0]
-    s = _start(Script(a0, w0))
-    placements = [{"t_from_s": 0.0, "alpha_deg": a0, "omega_deg": w0}]
-    s.hold(p["hold_s"])
-    i = 1
-    while s.t + p["carry_s"] + 1.0 < duration_s:
-        a, w = STATIC_POSES[i % len(STATIC_POSES)]
-        # carry the short way round in omega
-        w_now = math.degrees(s.value("omega"))
-        w_to = w_now + ((w - w_now + 180.0) % 360.0 - 180.0)
-        s.carry(p["carry_s"], alpha_deg=a, omega_deg=w_to)
-        placements[-1]["t_to_s"] = s.t - p["carry_s"]
-        placements.append({"t_from_s": s.t, "alpha_deg": a, "omega_deg": w % 360.0})
-        s.hold(p["hold_s"])
-        i += 1
-    placements[-1]["t_to_s"] = duration_s
-    return _finish(name, p, seed, s, duration_s, encoder=_axial_encoder(p), meta={"placements": placements})
+    s, duration_s, meta = _static_like(name, p, seed, duration_s, STATIC_POSES, 30.0)
+    return _finish(name, p, seed, s, duration_s, encoder=_axial_encoder(p), meta=meta)
 
 
 @scenario(
@@ -408,6 +393,279 @@ def _axial_tracks(name, p, seed, duration_s):
         "overlap_mm": float(p["overlap_mm"]),
     }
     return _finish(name, p, seed, s, total, encoder=_axial_encoder(p), meta=meta)
+
+
+def _static_like(name, p, seed, duration_s, poses, default_duration=30.0, meta_extra=None, encoder=True):
+    """Placements held still ``hold_s``, carried ``carry_s`` between (shared by static-like scenarios)."""
+    duration_s = duration_s or default_duration
+    a0, w0 = poses[0]
+    s = _start(Script(a0, w0))
+    placements = [{"t_from_s": 0.0, "alpha_deg": float(a0), "omega_deg": float(w0) % 360.0}]
+    s.hold(p["hold_s"])
+    i = 1
+    while s.t + p["carry_s"] + 1.0 < duration_s:
+        a, w = poses[i % len(poses)]
+        w_now = math.degrees(s.value("omega"))
+        w_to = w_now + ((w - w_now + 180.0) % 360.0 - 180.0)  # the short way round
+        s.carry(p["carry_s"], alpha_deg=a, omega_deg=w_to)
+        placements[-1]["t_to_s"] = s.t - p["carry_s"]
+        placements.append({"t_from_s": s.t, "alpha_deg": float(a), "omega_deg": float(w) % 360.0})
+        s.hold(p["hold_s"])
+        i += 1
+    placements[-1]["t_to_s"] = duration_s
+    meta = {"placements": placements, **(meta_extra or {})}
+    return s, duration_s, meta
+
+
+@scenario("circumferential", "sweeps around the pipe across 12:00 (omega 0/360) and back, heading +-90 deg",
+          sweep_deg=100.0, sweep_s=6.0)
+def _circumferential(name, p, seed, duration_s):
+    duration_s = duration_s or 30.0
+    half = 0.5 * p["sweep_deg"]
+    s = _start(Script(90.0, half))  # alpha = 90 points toward decreasing omega
+    s.hold(2.0)
+    sweeps = []
+    target = -half
+    while s.t + p["sweep_s"] + 1.0 < duration_s:
+        t0 = s.t
+        s.move(p["sweep_s"], omega_deg=target)
+        s.wobble("alpha", 0.7, 0.3, t0, s.t)
+        sweeps.append({"t_from_s": t0, "t_to_s": s.t, "omega_to_deg": target % 360.0})
+        s.hold(1.5)
+        target = -target
+    return _finish(name, p, seed, s, duration_s, encoder=_axial_encoder(p), meta={"sweeps": sweeps})
+
+
+@scenario("taps", "probe held still at 3:00 while tapped: impacts of 2-6 g along the normal (thesis fig. 7.7)",
+          n_taps=10, tap_g=(2.0, 6.0), alpha_deg=0.0, omega_deg=90.0)
+def _taps(name, p, seed, duration_s):
+    duration_s = duration_s or 20.0
+    rng = np.random.default_rng([seed, 7004])
+    s = _start(Script(p["alpha_deg"], p["omega_deg"]))
+    n = int(p["n_taps"])
+    times = np.linspace(3.0, duration_s - 2.0, n) + rng.uniform(-0.3, 0.3, n)
+    lo, hi = p["tap_g"]
+    peaks = rng.uniform(lo, hi, n) * STANDARD_GRAVITY
+    s.impacts = [Impact(float(t), float(a), float(rng.uniform(80, 160)), float(rng.uniform(0.004, 0.01))) for t, a in zip(times, peaks)]
+    s.t = duration_s
+    meta = {"taps": [{"t_s": float(i.t0), "peak_g": i.peak_mps2 / STANDARD_GRAVITY, "freq_hz": i.freq_hz, "decay_s": i.decay_s} for i in s.impacts],
+            "placements": [{"t_from_s": 0.0, "t_to_s": duration_s, "alpha_deg": p["alpha_deg"], "omega_deg": p["omega_deg"]}]}
+    return _finish(name, p, seed, s, duration_s, encoder=_axial_encoder(p), meta=meta)
+
+
+@scenario("tremor", "hand tremor (8-12 Hz) while holding at two poses and during a slow axial push",
+          amp_deg=0.3, amp_mm=0.4)
+def _tremor(name, p, seed, duration_s):
+    duration_s = duration_s or 24.0
+    rng = np.random.default_rng([seed, 7005])
+    s = _start(Script(10.0, 70.0))
+    s.hold(6.0)
+    s.carry(2.5, alpha_deg=-20.0, omega_deg=150.0)
+    s.hold(6.0)
+    s.move(6.0, axial_mm=300.0, omega_deg=152.0)
+    s.hold(max(0.5, duration_s - s.t))
+    for ch, amp in (("alpha", p["amp_deg"]), ("omega", 0.5 * p["amp_deg"]), ("axial", p["amp_mm"])):
+        for f in rng.uniform(8.0, 12.0, 3):
+            s.wobble(ch, amp / 3.0 * float(rng.uniform(0.5, 1.5)), float(f), 1.0, duration_s - 1.0, phase=float(rng.uniform(0, 2 * np.pi)))
+    return _finish(name, p, seed, s, duration_s, encoder=_axial_encoder(p), meta={"tremor_hz": [8.0, 12.0]})
+
+
+@scenario("turnaround", "lifted, turned 180 deg in the air and replaced at the same clock position, twice",
+          alpha_deg=0.0, omega_deg=100.0, turn_s=3.5)
+def _turnaround(name, p, seed, duration_s):
+    duration_s = duration_s or 20.0
+    a, w = p["alpha_deg"], p["omega_deg"]
+    s = _start(Script(a, w))
+    s.hold(4.0)
+    turns = []
+    k = 0
+    while s.t + p["turn_s"] + 2.0 < duration_s:
+        t0 = s.t
+        a_to = a + 180.0 if k % 2 == 0 else a
+        s.carry(p["turn_s"], height_mm=50.0, alpha_deg=a_to)
+        turns.append({"t_from_s": t0, "t_to_s": s.t, "alpha_from_deg": float(a if k % 2 == 0 else a + 180.0),
+                      "alpha_to_deg": float(a_to), "omega_deg": float(w)})
+        s.hold(4.0)
+        k += 1
+    return _finish(name, p, seed, s, duration_s, encoder=_axial_encoder(p), meta={"turns": turns})
+
+
+@scenario("inclined", "placements and a short axial scan on a pipe inclined 10 deg (configured)",
+          incline_deg=10.0, hold_s=4.0, carry_s=2.5)
+def _inclined(name, p, seed, duration_s):
+    s, duration_s, meta = _static_like(name, p, seed, duration_s, [(0, 60), (0, 200), (90, 120), (-60, 300)], 22.0)
+    t0 = s.t
+    if duration_s - s.t > 7.0:
+        s.move(5.0, axial_mm=300.0)
+        meta["scan"] = {"t_from_s": t0, "t_to_s": s.t}
+    return _finish(name, p, seed, s, max(duration_s, s.t + 0.5), encoder=_axial_encoder(p), meta=meta)
+
+
+@scenario("thesis-rig", "the thesis's test rig: b = l = 180 mm on a 507 mm OD pipe, placements over alpha and omega",
+          track_mm=180.0, length_mm=180.0, imu_lever_mm=(0.0, 0.0, 20.0), hold_s=4.0, carry_s=2.5)
+def _thesis_rig(name, p, seed, duration_s):
+    poses = [(90, 0), (90, 45), (90, 90), (0, 90), (45, 135), (90, 180), (-45, 225), (90, 270), (0, 315), (30, 30)]
+    s, duration_s, meta = _static_like(name, p, seed, duration_s, poses, 40.0)
+    return _finish(name, p, seed, s, duration_s, encoder=_axial_encoder(p), meta=meta)
+
+
+@scenario("top-bottom", "placements and slides near 12:00 and 6:00, where the heading is barely observable",
+          hold_s=4.0, carry_s=2.5)
+def _top_bottom(name, p, seed, duration_s):
+    poses = [(0, 2), (20, 358), (-30, 0), (0, 180), (45, 178), (-10, 183)]
+    s, duration_s, meta = _static_like(name, p, seed, duration_s, poses, 30.0)
+    if duration_s - s.t > 7.0:
+        t0 = s.t
+        s.move(5.0, axial_mm=250.0, omega_deg=math.degrees(s.value("omega")) + 4.0)
+        meta["scan"] = {"t_from_s": t0, "t_to_s": s.t}
+    return _finish(name, p, seed, s, max(duration_s, s.t + 0.5), encoder=_axial_encoder(p), meta=meta)
+
+
+def _scan_script(duration_s: float, omega_deg: float = 100.0, length_mm: float = 400.0, scan_s: float = 6.0) -> Script:
+    """Back-and-forth axial scans at one clock position (sensor-loss, corrupt)."""
+    s = _start(Script(0.0, omega_deg))
+    s.hold(2.0)
+    x = length_mm
+    w = omega_deg
+    while s.t + scan_s + 1.0 < duration_s:
+        w += 1.0
+        s.move(scan_s, axial_mm=x, omega_deg=w)
+        s.hold(1.0)
+        x = length_mm - x
+    s.t = max(s.t, duration_s)
+    return s
+
+
+@scenario("sensor-loss", "axial scans during which sensor 1 stops answering for a while (status bit 1, no S1 samples)",
+          silent_from_s=8.0, silent_s=8.0)
+def _sensor_loss(name, p, seed, duration_s):
+    duration_s = duration_s or 25.0
+    s = _scan_script(duration_s)
+    win = (float(p["silent_from_s"]), float(p["silent_from_s"] + p["silent_s"]))
+    return _finish(name, p, seed, s, duration_s, encoder=_axial_encoder(p), faults=FaultPlan(s1_silent=(win,)),
+                   meta={"s1_silent": [list(win)]})
+
+
+@scenario("corrupt", "axial scans over a bad link: dropped, CRC-corrupted and truncated packets, garbage bytes, an unplugged gap",
+          drop_rate=0.01, crc_rate=0.01, truncate_rate=0.005, garbage_rate=0.005, unplugged_from_s=12.0, unplugged_s=2.0)
+def _corrupt(name, p, seed, duration_s):
+    duration_s = duration_s or 25.0
+    s = _scan_script(duration_s)
+    gap = (float(p["unplugged_from_s"]), float(p["unplugged_from_s"] + p["unplugged_s"]))
+    faults = FaultPlan(drop_rate=p["drop_rate"], crc_rate=p["crc_rate"], truncate_rate=p["truncate_rate"],
+                       garbage_rate=p["garbage_rate"], unplugged=(gap,) if p["unplugged_s"] > 0 else ())
+    return _finish(name, p, seed, s, duration_s, encoder=_axial_encoder(p), faults=faults,
+                   meta={"unplugged": [list(gap)] if p["unplugged_s"] > 0 else []})
+
+
+def _crawler_encoder(p: dict[str, Any]) -> EncoderSpec:
+    wb = p["wheelbase_mm"] if p["wheelbase_mm"] is not None else p["track_mm"]
+    return EncoderSpec(ticks_per_m=int(p["ticks_per_m"]), channels=(LEFT, RIGHT), wheelbase_m=float(wb) * 1e-3, slip=float(p["slip"]))
+
+
+def _drive(s: Script, r_mm: float, dist_mm: float, speed_mm_s: float, ramp_s: float = 1.0) -> None:
+    """Drive ``dist_mm`` along the current heading at ``speed_mm_s`` (crawler)."""
+    a = s.value("alpha")
+    dt = abs(dist_mm) / speed_mm_s + ramp_s
+    s.move(dt, ramp=ramp_s,
+           axial_mm=s.value("axial") * 1e3 + dist_mm * math.cos(a),
+           omega_deg=math.degrees(s.value("omega") - dist_mm * math.sin(a) / r_mm))
+
+
+def _crawler_revs(name, p, seed, duration_s, revs: int):
+    r_mm = 0.5 * p["od_mm"]
+    alpha = -90.0 + p["heading_offset_deg"]  # -90: toward increasing omega
+    s = _start(Script(alpha, p["omega_start_deg"]))
+    s.hold(2.0)
+    t0 = s.t
+    dist = revs * 2.0 * math.pi * r_mm / abs(math.sin(math.radians(alpha)))
+    _drive(s, r_mm, dist, p["speed_mm_s"])
+    meta = {"drive": {"t_from_s": t0, "t_to_s": s.t, "distance_mm": dist, "speed_mm_s": p["speed_mm_s"], "revolutions": revs}}
+    s.hold(2.0)
+    duration_s = duration_s or s.t
+    return _finish(name, p, seed, s, duration_s, encoder=_crawler_encoder(p), meta=meta)
+
+
+_CRAWLER = dict(wheelbase_mm=None, speed_mm_s=60.0, heading_offset_deg=0.0, omega_start_deg=0.0)
+
+
+@scenario("crawler-1rev", "a wheeled crawler drives once round the pipe (left/right wheel encoders; thesis ch. 6)", **_CRAWLER)
+def _crawler_1rev(name, p, seed, duration_s):
+    return _crawler_revs(name, p, seed, duration_s, 1)
+
+
+@scenario("crawler-10rev", "a crawler drives ten times round the pipe on a slight helix (thesis ch. 6)",
+          **{**_CRAWLER, "speed_mm_s": 200.0, "heading_offset_deg": 0.5})
+def _crawler_10rev(name, p, seed, duration_s):
+    return _crawler_revs(name, p, seed, duration_s, 10)
+
+
+@scenario("crawler-raster", "a crawler rasters a quarter of the circumference: axial passes, turns in place, circumferential steps (thesis ch. 6)",
+          **{**_CRAWLER, "speed_mm_s": 100.0, "pass_mm": 500.0, "step_mm": 80.0, "omega_start_deg": 45.0})
+def _crawler_raster(name, p, seed, duration_s):
+    r_mm = 0.5 * p["od_mm"]
+    quarter = 0.5 * math.pi * r_mm
+    n_steps = max(1, int(round(quarter / p["step_mm"])))
+    s = _start(Script(0.0, p["omega_start_deg"]))
+    s.hold(2.0)
+    passes = []
+    heading = 0.0
+    for k in range(n_steps + 1):
+        t0 = s.t
+        _drive(s, r_mm, p["pass_mm"], p["speed_mm_s"])
+        passes.append({"t_from_s": t0, "t_to_s": s.t, "omega_deg": math.degrees(s.value("omega")) % 360.0})
+        if k == n_steps:
+            break
+        s.hold(0.3)
+        s.move(1.5, alpha_deg=-90.0)  # turn in place toward increasing omega
+        _drive(s, r_mm, quarter / n_steps, 0.5 * p["speed_mm_s"], 0.5)
+        heading = 180.0 if heading == 0.0 else 0.0
+        s.move(1.5, alpha_deg=heading if heading == 0.0 else -180.0)
+        s.hold(0.3)
+    s.hold(2.0)
+    duration_s = duration_s or s.t
+    return _finish(name, p, seed, s, duration_s, encoder=_crawler_encoder(p), meta={"passes": passes, "quarter_arc_mm": quarter})
+
+
+#: Orientations of the calibration scenario (R_PB), as (roll, pitch) about body x, y in degrees.
+CALIBRATION_ATTITUDES = [(0, 0), (180, 0), (90, 0), (-90, 0), (0, 90), (0, -90),
+                         (45, 0), (-45, 0), (0, 45), (0, -45), (45, 45), (-135, 30)]
+
+
+@scenario("calibration", "an uncalibrated unit held still off the pipe in 12 orientations, ~2 s each, carried between (for cpe calibrate)",
+          calibrated=False, hold_s=2.0, turn_s=1.5, s1_mount_error_deg=1.5)
+def _calibration(name, p, seed, duration_s):
+    from cpe_service.geometry import rot_x, rot_y
+    from .kinematics import FreeTrajectory
+
+    rng = np.random.default_rng([seed, 7006])
+    rots, holds = [], []
+    t = 0.5
+    for roll, pitch in CALIBRATION_ATTITUDES:
+        jitter = rng.normal(0.0, 3.0, 2)
+        rots.append(rot_y(math.radians(pitch + jitter[1])) @ rot_x(math.radians(roll + jitter[0])))
+        holds.append((t, t + p["hold_s"]))
+        t += p["hold_s"] + p["turn_s"]
+    natural = holds[-1][1] + 0.5
+    duration_s = duration_s or natural
+    traj = FreeTrajectory(np.array(rots), np.array(holds), [0.0, 0.0, 0.5], max(duration_s, natural))
+    s = _start(Script(0.0, 0.0))
+    probe, _pipe_cfg, pipe_true = _probe_pipe(p)
+    scn = _finish(name, p, seed, s, duration_s, encoder=_axial_encoder(p),
+                  meta={"holds": [{"t_from_s": a, "t_to_s": b, "r_pb": r.tolist()} for (a, b), r in zip(holds, rots)]})
+    # S0 defines the body frame; S1's true mount is off by a small rotation.
+    rng_m = np.random.default_rng([seed, 7007])
+    axis = rng_m.normal(size=3)
+    axis /= np.linalg.norm(axis)
+    from scipy.spatial.transform import Rotation
+
+    err = Rotation.from_rotvec(axis * math.radians(p["s1_mount_error_deg"])).as_matrix()
+    scn.units[0].mount_true = parse_mount("identity")
+    scn.units[1].mount_true = parse_mount(p["s1_mount"]) @ err
+    scn.trajectory = traj
+    scn.period_s = None
+    scn.meta["s1_mount_error_deg"] = float(p["s1_mount_error_deg"])
+    return scn
 
 
 # --------------------------------------------------------------------------- API

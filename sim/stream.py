@@ -131,6 +131,15 @@ class StreamGenerator:
         self._carry: _Imu | None = None
         self._enc_state = EncoderState()
         self._status_bits: int | None = None
+        self._info_requested = False
+        #: Faults injected so far: dropped, crc, truncated, garbage, unplugged (packets).
+        self.fault_counts = dict.fromkeys(("dropped", "crc", "truncated", "garbage", "unplugged"), 0)
+        #: Stream time (s) generated so far.
+        self.generated_s = 0.0
+
+    def request_info(self) -> None:
+        """Answer a host's request-info command: a device info at the next block's start."""
+        self._info_requested = True
 
     # ------------------------------------------------------------------ helpers
     def _time_of(self, t: np.ndarray) -> np.ndarray:
@@ -179,7 +188,12 @@ class StreamGenerator:
         k = np.arange(np.ceil(ta / d.info_period_s - 1e-9), np.ceil(tb / d.info_period_s - 1e-9))
         spec = self.sensor_spec
         tpm = self.encoder_spec.ticks_per_m if self.encoder_spec else 0
-        for t in k * d.info_period_s:
+        info_times = list(k * d.info_period_s)
+        if self._info_requested:
+            self._info_requested = False
+            if not info_times or info_times[0] > ta + 1e-9:
+                info_times.insert(0, ta)
+        for t in info_times:
             out.append((float(t), proto.TYPE_DEVICE_INFO, (d.fw_version, d.serial, spec.accel_range, spec.gyro_range,
                                                           int(round(spec.odr_hz * 1000)), 0xD8, 0xD8, int(tpm))))
         # Status: periodically and whenever the bits change (checked every 10 ms).
@@ -253,6 +267,7 @@ class StreamGenerator:
         times = t_all[order]
         frames, times = self._apply_faults(frames, times)
         self._block += 1
+        self.generated_s = tb
         if truth is None:
             truth = {}
         return Block(frames, times, truth)
@@ -264,7 +279,11 @@ class StreamGenerator:
         rng = self._rng(30)
         n = len(frames)
         u = rng.uniform(size=(4, n))
-        gone = (u[0] < f.drop_rate) | f.in_windows(f.unplugged, times)
+        unplugged = f.in_windows(f.unplugged, times)
+        gone = (u[0] < f.drop_rate) | unplugged
+        c = self.fault_counts
+        c["unplugged"] += int(np.count_nonzero(unplugged))
+        c["dropped"] += int(np.count_nonzero(gone & ~unplugged))
         out: list[bytes] = []
         kept_t: list[float] = []
         for i in range(n):
@@ -276,9 +295,12 @@ class StreamGenerator:
                 pos = 8 + int(rng.integers(0, len(raw) - 12))
                 raw[pos] ^= 1 << int(rng.integers(0, 8))
                 fr = proto.cobs_encode(bytes(raw)) + b"\x00"
+                c["crc"] += 1
             elif u[2, i] < f.truncate_rate:
                 fr = fr[: int(rng.integers(4, len(fr) - 2))] + b"\x00"
+                c["truncated"] += 1
             if u[3, i] < f.garbage_rate:
+                c["garbage"] += 1
                 junk = rng.integers(0, 256, int(rng.integers(1, 24))).astype(np.uint8).tobytes()
                 out.append(junk + b"\x00")
                 kept_t.append(float(times[i]))
