@@ -28,7 +28,7 @@ from typing import Any
 
 from cpe_service.errors import DeviceError
 
-__all__ = ["Device", "DeviceLost", "open_device", "ACCEPTED_FORMS"]
+__all__ = ["Device", "DeviceLost", "open_device", "url_kind", "ACCEPTED_FORMS"]
 
 ACCEPTED_FORMS = (
     "a serial port path (/dev/ttyACM0, COM3) or pyserial URL (loop://, socket://HOST:PORT), "
@@ -115,6 +115,30 @@ def _is_serial(url: str) -> bool:
     return url.startswith("/") or url.startswith("./") or os.path.exists(url)
 
 
+def url_kind(url: str) -> str:
+    """The transport a URL selects: ``"serial"``, ``"file"``, ``"i2c"``,
+    ``"sim"``; raises :class:`DeviceError` for an unknown form."""
+    if not isinstance(url, str) or not url.strip():
+        raise DeviceError(f"empty device URL; expected {ACCEPTED_FORMS}")
+    url = url.strip()
+    if url.startswith("sim:"):
+        return "sim"
+    if url.startswith("file:"):
+        return "file"
+    if url.startswith("i2c:"):
+        return "i2c"
+    if _is_serial(url):
+        return "serial"
+    raise DeviceError(f"unknown device {url!r}; expected {ACCEPTED_FORMS}")
+
+
+_TRANSPORTS = {
+    "serial": ("drivers.serial_port", "SerialDevice"),
+    "file": ("drivers.file_capture", "FileDevice"),
+    "i2c": ("drivers.i2c", "I2cDevice"),
+}
+
+
 def open_device(url: str, **options: Any) -> Device:
     """Open the device named by ``url`` (grammar in the module docstring).
 
@@ -122,19 +146,10 @@ def open_device(url: str, **options: Any) -> Device:
     and ``loop`` for files, ``bus`` (an SMBus-like object) for I2C).  Raises
     :class:`DeviceError` for an unknown form or a device that cannot be opened.
     """
-    if not isinstance(url, str) or not url.strip():
-        raise DeviceError(f"empty device URL; expected {ACCEPTED_FORMS}")
-    url = url.strip()
-    if url.startswith("sim:"):
+    kind = url_kind(url)
+    if kind == "sim":
         raise DeviceError(
             f"{url}: sim: devices are opened by cpe_service.devices.open_device, not by drivers.open_device"
         )
-    if url.startswith("file:"):
-        module, cls = "drivers.file_capture", "FileDevice"
-    elif url.startswith("i2c:"):
-        module, cls = "drivers.i2c", "I2cDevice"
-    elif _is_serial(url):
-        module, cls = "drivers.serial_port", "SerialDevice"
-    else:
-        raise DeviceError(f"unknown device {url!r}; expected {ACCEPTED_FORMS}")
-    return getattr(importlib.import_module(module), cls)(url, **options)
+    module, cls = _TRANSPORTS[kind]
+    return getattr(importlib.import_module(module), cls)(url.strip(), **options)
