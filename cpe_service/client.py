@@ -28,9 +28,9 @@ pass ``config=`` (a CPE configuration, whose ``[zenoh]`` section is read as
   a restarted daemon is picked up the same way.
 - Probes are discovered through their liveliness token ``cpe/<id>/alive``
   (:meth:`Client.probes`, ``on_alive``).
-- A late joiner gets the latest pose and coverage at once: each time a probe's
-  token appears the subscription queries ``cpe/<id>/state`` and delivers what it
-  answers, unless a live record arrived first.
+- A late joiner gets the latest pose, coverage and status at once: each time a
+  probe's token appears the subscription queries ``cpe/<id>/state`` and delivers
+  what it answers, unless a live record arrived first.
 - Callbacks run on zenoh's threads: keep them short (hand work to a queue, as
   :func:`stream` does).  An exception in a callback is logged, never propagated.
 """
@@ -439,8 +439,8 @@ class Subscription:
         with self._lock:
             (self.alive.add if alive else self.alive.discard)(probe)
         if alive:
-            self._live_seen[(probe, "pose")] = False
-            self._live_seen[(probe, "coverage")] = False
+            for kind in ("pose", "coverage", "status"):
+                self._live_seen[(probe, kind)] = False
         self._deliver("alive", Liveliness(probe, alive))
         if alive and self._late_join and not self._closed:
             self._query_state(probe)
@@ -462,6 +462,8 @@ class Subscription:
                 self._deliver("pose", st.pose)
             if st.coverage is not None and not self._live_seen.get((probe, "coverage")):
                 self._deliver("coverage", st.coverage)
+            if st.status is not None and not self._live_seen.get((probe, "status")):
+                self._deliver("status", st.status)
 
         try:
             self.client.session.get(wire.key(probe, wire.STATE), on_reply, timeout=2.0)

@@ -1,0 +1,101 @@
+"""``cpe run``: the daemon beside the probe (device -> estimator -> coverage -> zenoh)."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+
+from .args import add_config, add_device
+
+COMMAND = "run"
+HELP = "run the daemon: read the probe, estimate its pose, publish it over zenoh"
+DESCRIPTION = (
+    "Read the probe (device.url; with none configured, the simulated probe sim:axial-tracks), "
+    "estimate omega/alpha, keep the coverage map, and publish everything under cpe/<probe.id>/ "
+    "over Eclipse Zenoh (by default a peer listening on tcp/127.0.0.1:7447 only). "
+    "SIGTERM or Ctrl-C stops it within a second. Watch it with `cpe watch`."
+)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    add_config(p)
+    add_device(p)
+    p.add_argument("--record", metavar="FILE", help="also write the raw device bytes to FILE (device.record)")
+    p.add_argument("--probe-id", metavar="ID", help="probe id, the key segment in cpe/<id>/ (probe.id)")
+    p.add_argument(
+        "--listen", metavar="ENDPOINT", action="append",
+        help="zenoh listen endpoint, e.g. tcp/127.0.0.1:7447 (repeatable; zenoh.listen)",
+    )
+    p.add_argument(
+        "--connect", metavar="ENDPOINT", action="append",
+        help="zenoh endpoint to connect to, e.g. a router tcp/10.1.2.3:7447 (repeatable; zenoh.connect)",
+    )
+    p.add_argument("--raw", action="store_true", help="publish the device bytes on cpe/<id>/raw (zenoh.publish_raw)")
+    p.add_argument("--log-level", default=None, choices=["debug", "info", "warning", "error"], help="log level (default info)")
+
+
+def _overrides(args: argparse.Namespace) -> list[str]:
+    def q(s: str) -> str:
+        return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+    out = list(args.overrides)
+    if args.device:
+        out.append(f"device.url={q(args.device)}")
+    if args.record:
+        out.append(f"device.record={q(args.record)}")
+    if args.probe_id:
+        out.append(f"probe.id={q(args.probe_id)}")
+    if args.listen:
+        out.append("zenoh.listen=[" + ", ".join(q(e) for e in args.listen) + "]")
+    if args.connect:
+        out.append("zenoh.connect=[" + ", ".join(q(e) for e in args.connect) + "]")
+    if args.raw:
+        out.append("zenoh.publish_raw=true")
+    return out
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..config import load_config
+
+    config = load_config(args.config, _overrides(args))  # ConfigurationError -> exit 2
+
+    # The daemon logs at info by default (journald keeps it); records propagate to the root handler.
+    level = args.log_level or ("debug" if args.verbose >= 2 else "info")
+    logging.getLogger("cpe").setLevel(getattr(logging, level.upper()))
+
+    from ..daemon import Daemon
+
+    daemon = Daemon(config)
+    z = config["zenoh"]
+    where = ", ".join(z["listen"] or []) or "(no listener)"
+    if z["connect"]:
+        where += "; connecting to " + ", ".join(z["connect"])
+    if config.simulated:
+        how = "the simulated probe" if not config["device"]["url"] else "a simulated probe"
+        print(
+            f"cpe run: no device configured: running {how} {config.device_url} "
+            f"(set device.url or --device /dev/ttyACM0 for a real one)"
+            if not config["device"]["url"]
+            else f"cpe run: running {how} {config.device_url}",
+            file=sys.stderr,
+        )
+    else:
+        print(f"cpe run: reading {config.device_url}", file=sys.stderr)
+    print(
+        f"cpe run: publishing cpe/{config.probe_id}/ (zenoh {z['mode']} on {where}); "
+        f"watch it with: cpe watch {config.probe_id}",
+        file=sys.stderr,
+        flush=True,
+    )
+
+    def on_signal(signum: int, _frame: object) -> None:
+        daemon.stop()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGTERM, signal.SIGINT)}
+    try:
+        return daemon.run()
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)

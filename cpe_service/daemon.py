@@ -1,0 +1,444 @@
+"""The daemon of ``cpe run``: device -> engine (decoder, estimator, coverage) -> zenoh.
+
+One loop on one thread owns the device, the engine and the recording:
+
+1. read what the device has (at most ``READ_TIMEOUT_S`` of waiting), append it to
+   the raw recording, send it on ``raw`` when enabled;
+2. feed the engine; publish every pose and event at once; send the coverage record
+   when it changed (at most 2 Hz);
+3. run the control commands that zenoh's threads queued (reset coverage, new track,
+   set pipe OD, still capture, heading hint, grid snapshots);
+4. every second: ``status``, the recording flushed, the systemd watchdog fed.
+
+Nothing the outside world does stops it: a bad frame is counted by the decoder,
+an error inside the engine is logged (rate-limited) and the chunk skipped, a lost
+device is reopened with backoff (``device_lost`` / ``device_back`` events), and
+publishing never blocks on subscribers.  :meth:`Daemon.stop` (SIGTERM, SIGINT)
+ends the loop within one read timeout; the recording is flushed and closed, the
+liveliness token withdrawn and the session closed before :meth:`Daemon.run`
+returns.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from concurrent.futures import Future
+from dataclasses import asdict, is_dataclass
+from pathlib import Path
+from typing import Any
+
+from . import __version__
+from .config import Config
+from .errors import CPEError, ConfigurationError, DeviceError, EstimationError
+from .ratelog import RateLimitedLog, logfmt
+from .sdnotify import Notifier
+
+_log = logging.getLogger("cpe.daemon")
+
+READ_TIMEOUT_S = 0.02  # the longest the loop waits for bytes: bounds command and stop latency
+STATUS_PERIOD_S = 1.0
+COMMAND_TIMEOUT_S = 3.0
+
+
+class _Rate:
+    """Events per second over the last ``window_s``."""
+
+    def __init__(self, window_s: float = 2.0) -> None:
+        self.window_s = window_s
+        self._marks: deque[tuple[float, int]] = deque()
+        self._total = 0
+
+    def add(self, n: int, now: float) -> None:
+        self._total += n
+        self._marks.append((now, self._total))
+        while self._marks and now - self._marks[0][0] > self.window_s:
+            self._marks.popleft()
+
+    def hz(self, now: float) -> float:
+        while self._marks and now - self._marks[0][0] > self.window_s:
+            self._marks.popleft()
+        if len(self._marks) < 2:
+            return 0.0
+        (t0, n0), (t1, n1) = self._marks[0], self._marks[-1]
+        return (n1 - n0) / max(now - t0, t1 - t0, 1e-9)
+
+
+def _plain(obj: Any) -> Any:
+    if is_dataclass(obj) and not isinstance(obj, type):
+        return {k: _plain(v) for k, v in asdict(obj).items()}
+    if isinstance(obj, bytes):
+        return obj.decode("ascii", "replace").rstrip("\0")
+    if isinstance(obj, dict):
+        return {k: _plain(v) for k, v in obj.items()}
+    return obj
+
+
+class Daemon:
+    """Runs one probe until :meth:`stop`.
+
+    Args:
+        config: the validated configuration (``device.url`` empty: the simulated probe).
+        session_factory: ``() -> zenoh.Session``; default: :func:`zenoh_config.open_session`
+            with the ``[zenoh]`` section.
+        device_opener: ``(url) -> Device``; default: :func:`cpe_service.devices.open_device`.
+        notifier: systemd notifications (default: from the environment).
+    """
+
+    def __init__(
+        self,
+        config: Config,
+        *,
+        session_factory: Callable[[], Any] | None = None,
+        device_opener: Callable[[str], Any] | None = None,
+        notifier: Notifier | None = None,
+    ) -> None:
+        self.config = config
+        self.url = config.device_url
+        self.probe_id = config.probe_id
+        self._session_factory = session_factory
+        self._device_opener = device_opener
+        self.notifier = notifier or Notifier()
+        self._stop = threading.Event()
+        self._commands: queue.Queue[tuple[str, dict[str, Any], Future]] = queue.Queue()
+        self._log = RateLimitedLog(_log)
+        self.state = "starting"  # connecting, connected, lost, finished, stopped
+        self.counters: dict[str, int] = {
+            "bytes": 0,
+            "chunks": 0,
+            "poses": 0,
+            "events": 0,
+            "engine_errors": 0,
+            "device_errors": 0,
+            "device_reconnects": 0,
+            "commands": 0,
+        }
+        self._device: Any = None
+        self._engine: Any = None
+        self._publisher: Any = None
+        self._record: Any = None  # drivers.capture.CaptureWriter
+        self._last_pose: dict[str, Any] | None = None
+        self._coverage_pending = False
+        self._started = time.monotonic()
+        self._was_connected = False
+        self._rates = {"poses": _Rate(), "bytes": _Rate()}
+
+    # ------------------------------------------------------------------ control
+
+    def stop(self) -> None:
+        """Ask the loop to end (safe from a signal handler or another thread)."""
+        self._stop.set()
+
+    def _submit(self, command: str, args: dict[str, Any]) -> Any:
+        """Run ``command`` on the loop's thread and wait for its result (zenoh threads call this)."""
+        if self._stop.is_set():
+            raise RuntimeError("the daemon is stopping")
+        fut: Future = Future()
+        self._commands.put((command, args, fut))
+        return fut.result(timeout=COMMAND_TIMEOUT_S)
+
+    def _on_control(self, command: str, args: dict[str, Any]) -> dict[str, Any]:
+        return self._submit(command, args)
+
+    def _grid(self) -> dict[str, Any]:
+        return self._submit("grid", {})
+
+    def _coverage_map(self) -> Any:
+        cov = getattr(self._engine, "coverage", None)
+        if cov is None:
+            raise EstimationError("this daemon keeps no coverage map")
+        return cov
+
+    def _run_command(self, command: str, args: dict[str, Any]) -> dict[str, Any]:
+        """A control command, on the loop's thread (the engine is not thread-safe)."""
+        eng = self._engine
+        if command == "grid":
+            return self._coverage_map().grid_payload()
+        self.counters["commands"] += 1
+        if command == "reset_coverage":
+            self._coverage_map().reset()
+            self._coverage_pending = True
+            return {}
+        if command == "new_track":
+            cov = self._coverage_map()
+            cov.new_track()
+            self._coverage_pending = True
+            tracks = cov.record().get("tracks") or []
+            return {"tracks": len(tracks)}
+        if command == "set_pipe_od":
+            setter = getattr(eng, "set_pipe_od", None) or eng.estimator.set_pipe_od
+            setter(args["od_mm"])
+            return {"od_mm": args["od_mm"]}
+        if command == "set_heading_hint":
+            eng.estimator.set_heading_hint(args["heading_deg"])
+            return {"heading_deg": args["heading_deg"]}
+        if command == "still_capture":
+            capture = getattr(eng, "still_capture", None) or eng.estimator.still_capture
+            event = capture()  # the still_capture event (with its pose); EstimationError when not still
+            self._publisher.publish_events([event])
+            self.counters["events"] += 1
+            return {k: v for k, v in event.items() if k not in ("event",)}
+        raise ConfigurationError(f"unknown command {command!r}")
+
+    def _drain_commands(self) -> None:
+        while True:
+            try:
+                command, args, fut = self._commands.get_nowait()
+            except queue.Empty:
+                return
+            if not fut.set_running_or_notify_cancel():
+                continue
+            try:
+                fut.set_result(self._run_command(command, args))
+            except (CPEError, ValueError, TypeError, AttributeError) as exc:
+                fut.set_exception(exc if isinstance(exc, CPEError) else EstimationError(f"{command} failed: {exc}"))
+
+    # ------------------------------------------------------------------ device
+
+    def _opener(self) -> Callable[[str], Any]:
+        if self._device_opener is not None:
+            return self._device_opener
+        from .devices import open_device
+
+        if self.config.simulated:
+            return open_device
+        baud = self.config["device"]["baudrate"]
+        return lambda url: open_device(url, baudrate=baud) if not url.startswith("file:") else open_device(url)
+
+    def _make_reader(self) -> Any:
+        """The device wrapped in a :class:`drivers.reconnect.ReconnectingReader` that starts
+        disconnected and keeps reopening it (following a serial port by USB serial number)."""
+        from drivers.reconnect import ReconnectingReader
+        from drivers.serial_port import DEFAULT_BAUDRATE
+
+        dev = self.config["device"]
+        kw = {
+            "on_state": self._on_device_state,
+            "backoff_initial_s": min(0.1, float(dev["reconnect_max_s"])),
+            "backoff_max_s": float(dev["reconnect_max_s"]),
+            "connect_now": False,
+        }
+        url = self.url
+        is_port = url.startswith("/") and not self.config.simulated
+
+        def make(connect_now: bool) -> Any:
+            kw["connect_now"] = connect_now
+            if self._device_opener is None and is_port and dev["baudrate"] == DEFAULT_BAUDRATE:
+                return ReconnectingReader.for_serial(url, usb_serial_number=dev["usb_serial"] or None, **kw)
+            return ReconnectingReader(url, self._opener(), watch_path=url if is_port else None, **kw)
+
+        try:
+            reader = make(True)
+        except (DeviceError, OSError) as exc:
+            # Not there (yet): start disconnected and keep trying; the daemon runs meanwhile.
+            self._log.warning("device_unavailable", url=url, error=exc)
+            return make(False)
+        self._on_device_state("device_back", url)
+        return reader
+
+    def _on_device_state(self, state: str, detail: str) -> None:
+        """ReconnectingReader's callback (on the loop's thread, inside ``read``)."""
+        if state == "device_back":
+            if self._was_connected:
+                self.counters["device_reconnects"] += 1
+                self._device_event("device_back", port=detail)
+                self._log.warning("device_back", url=detail)
+            else:
+                _log.info(logfmt("device_open", url=detail))
+            self._was_connected = True
+            self.state = "connected"
+        elif state == "device_lost":
+            if self._was_connected:
+                self.counters["device_errors"] += 1
+                self._device_event("device_lost", reason=detail)
+                self._log.warning("device_lost", url=self.url, reason=detail)
+                self.state = "lost"
+            else:
+                self.state = "connecting"
+
+    def _device_event(self, name: str, **details: Any) -> None:
+        t_s = self._last_pose.get("t_s") if self._last_pose else None
+        ev = {"t_s": t_s, "event": name, "url": self.url, **details}
+        self._publisher.publish_events([ev])
+        self.counters["events"] += 1
+
+    # ------------------------------------------------------------------ the loop
+
+    def _handle_bytes(self, data: bytes, now: float) -> None:
+        self.counters["bytes"] += len(data)
+        self.counters["chunks"] += 1
+        self._rates["bytes"].add(len(data), now)
+        if self._record is not None:
+            self._record.write(data)  # fsync'd at least every second
+        self._publisher.publish_raw(data)
+        try:
+            out = self._engine.feed(data)
+        except (CPEError, ValueError, ArithmeticError, IndexError) as exc:
+            # One bad chunk must not stop the daemon: the decoder resynchronises on the next frame.
+            self.counters["engine_errors"] += 1
+            self._log.error("engine_error", error=repr(exc), bytes=len(data))
+            return
+        if out.poses:
+            self._publisher.publish_poses(out.poses)
+            self._last_pose = out.poses[-1]
+            self.counters["poses"] += len(out.poses)
+            self._rates["poses"].add(len(out.poses), now)
+        if out.events:
+            self._publisher.publish_events(out.events)
+            self.counters["events"] += len(out.events)
+        if out.coverage_changed:
+            self._coverage_pending = True
+
+    def _publish_coverage(self) -> None:
+        if not self._coverage_pending or not self._publisher.coverage_due():
+            return
+        if getattr(self._engine, "coverage", None) is None:
+            self._coverage_pending = False
+            return
+        try:
+            record = self._engine.coverage_record() if hasattr(self._engine, "coverage_record") else self._engine.coverage.record()
+        except (CPEError, ValueError, ArithmeticError) as exc:
+            self._log.error("coverage_error", error=repr(exc))
+            return
+        self._publisher.publish_coverage(record, force=True)
+        self._coverage_pending = False
+
+    def status(self, now: float | None = None) -> dict[str, Any]:
+        """The ``status`` message body."""
+        now = time.monotonic() if now is None else now
+        eng = self._engine
+        decoder = getattr(eng, "decoder", None)
+        info = getattr(decoder, "device_info", None)
+        pose = self._last_pose or {}
+        counters = dict(self.counters)
+        counters.update({f"decoder_{k}": v for k, v in dict(getattr(decoder, "counters", {}) or {}).items()})
+        if self._publisher is not None:
+            counters.update({f"published_{k}": v for k, v in self._publisher.counters.items()})
+        est_stats = getattr(getattr(eng, "estimator", None), "stats", None)
+        return {
+            "version": __version__,
+            "uptime_s": round(now - self._started, 3),
+            "device": {
+                "url": self.url,
+                "state": self.state,
+                "simulated": self.config.simulated,
+                "info": _plain(info) if info is not None else None,
+                "flags": sorted(getattr(decoder, "flags", ()) or ()),
+            },
+            "recording": str(self.config["device"]["record"]) or None,
+            "counters": counters,
+            "rates_hz": {
+                "poses": round(self._rates["poses"].hz(now), 2),
+                "bytes": round(self._rates["bytes"].hz(now), 1),
+                **({"sensors": pose["rates_hz"]} if pose.get("rates_hz") else {}),
+            },
+            "quality": pose.get("quality"),
+            "flags": pose.get("flags", []),
+            "estimator": _plain(est_stats) if isinstance(est_stats, dict) or is_dataclass(est_stats) else None,
+        }
+
+    def _open_session(self) -> Any:
+        if self._session_factory is not None:
+            return self._session_factory()
+        from .zenoh_config import open_session
+
+        return open_session(self.config, "service")
+
+    def run(self) -> int:
+        """Run until :meth:`stop`.  Returns 0.
+
+        Raises:
+            ConfigurationError: the zenoh session cannot be opened with this configuration,
+                or the recording file cannot be created.
+        """
+        from drivers.capture import CaptureWriter
+
+        from .engine import Engine
+        from .publisher import Publisher
+
+        self._engine = Engine(self.config)
+        rec_path = self.config["device"]["record"]
+        if rec_path:
+            try:
+                self._record = CaptureWriter(str(Path(rec_path)), self.url, __version__)
+            except DeviceError as exc:
+                raise ConfigurationError(f"device.record: {exc}") from exc
+        session = None
+        try:
+            session = self._open_session()
+            self._publisher = Publisher(
+                session,
+                self.probe_id,
+                publish_raw=bool(self.config["zenoh"]["publish_raw"]),
+                on_control=self._on_control,
+                grid=self._grid,
+            )
+            self._device = self._make_reader()
+            self.notifier.ready(f"publishing cpe/{self.probe_id}/ from {self.url}")
+            _log.info(logfmt("started", probe=self.probe_id, url=self.url, version=__version__))
+            self._loop()
+        finally:
+            self.state = "stopped"
+            self.notifier.stopping()
+            self._shutdown(session)
+        return 0
+
+    def _loop(self) -> None:
+        wd = self.notifier.watchdog_interval_s
+        next_status = 0.0
+        next_wd = 0.0
+        eof_logged = False
+        while not self._stop.is_set():
+            now = time.monotonic()
+            self._drain_commands()
+            data = self._device.read(READ_TIMEOUT_S)  # never raises: the reader reconnects
+            if data:
+                self._handle_bytes(data, time.monotonic())
+            elif self._device.eof:
+                if not eof_logged:
+                    _log.warning(logfmt("capture_finished", url=self.url, bytes=self.counters["bytes"]))
+                    eof_logged = True
+                self.state = "finished"
+                self._stop.wait(READ_TIMEOUT_S)
+            self._publish_coverage()
+            now = time.monotonic()
+            if now >= next_status:
+                next_status = now + STATUS_PERIOD_S
+                self._publisher.publish_status(self.status(now))
+                if self._record is not None:
+                    self._record.write(b"")  # syncs when due, also while the device is quiet
+            if wd is not None and now >= next_wd:
+                next_wd = now + wd
+                self.notifier.watchdog()
+
+    def _shutdown(self, session: Any) -> None:
+        # Commands still queued get an answer instead of a timeout.
+        while True:
+            try:
+                _, _, fut = self._commands.get_nowait()
+            except queue.Empty:
+                break
+            if fut.set_running_or_notify_cancel():
+                fut.set_exception(RuntimeError("the daemon is stopping"))
+        if self._record is not None:
+            try:
+                self._record.close()  # flushed, fsync'd, sidecar completed
+            except OSError as exc:
+                _log.error(logfmt("recording_close_failed", error=exc))
+        if self._device is not None:
+            try:
+                self._device.close()
+            except (DeviceError, OSError) as exc:
+                _log.debug("device close: %s", exc)
+            self._device = None
+        if self._publisher is not None:
+            self._publisher.close()  # withdraws the liveliness token
+        if session is not None:
+            session.close()
+        self.notifier.close()
+        _log.info(logfmt("stopped", probe=self.probe_id, poses=self.counters["poses"]))
+

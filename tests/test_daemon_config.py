@@ -1,0 +1,125 @@
+"""The daemon's edges that need no device: the example configuration, a bad
+configuration's exit status, systemd notifications, rate-limited structured logs."""
+
+from __future__ import annotations
+
+import logging
+import os
+import re
+import socket
+import subprocess
+import sys
+import tomllib
+
+import pytest
+
+from cpe_service.config import DEFAULTS, SENSOR_DEFAULTS, load_config
+from cpe_service.ratelog import RateLimitedLog, logfmt
+from cpe_service.sdnotify import Notifier
+
+from .stream_support import REPO
+
+EXAMPLE = REPO / "docs" / "cpe.example.toml"
+
+
+def test_example_configuration_loads_and_documents_every_key():
+    conf = load_config(EXAMPLE)
+    default = load_config(None)
+    assert conf.data == default.data  # every value in the example is the default
+    tree = tomllib.loads(EXAMPLE.read_text())
+    text = EXAMPLE.read_text()
+    for section, keys in DEFAULTS.items():
+        if section == "sensors":
+            continue
+        for key, value in keys.items():
+            if value is None:  # not expressible in TOML: shown commented out
+                assert re.search(rf"^# \[{section}\.{key}\]$", text, re.M), f"{section}.{key} missing"
+            else:
+                assert key in tree[section], f"{section}.{key} missing from the example"
+    for name, keys in SENSOR_DEFAULTS.items():
+        for key, value in keys.items():
+            if value is None:
+                assert re.search(rf"^# {key} = ", text, re.M), f"sensors.{name}.{key} missing"
+            else:
+                assert key in tree["sensors"][name], f"sensors.{name}.{key} missing"
+    for line in text.splitlines():  # every active key has a comment saying what it is
+        if re.match(r"^[a-z_0-9]+ = ", line) and not line.startswith("options"):
+            assert "#" in line or line.startswith(("enabled", "mount", "accel_bias")), line
+
+
+def _run(*args: str, timeout: float = 60) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "cpe_service", "run", *args], cwd=REPO, capture_output=True, text=True, timeout=timeout
+    )
+
+
+def test_bad_configuration_exits_2_with_its_message(tmp_path):
+    bad = _run("--set", "pipe.od_mm=-3")
+    assert bad.returncode == 2
+    assert "pipe.od_mm must be > 0, got -3" in bad.stderr
+    f = tmp_path / "cpe.toml"
+    f.write_text('[zenoh]\nmode = "client"\n')
+    routed = _run("--config", str(f))
+    assert routed.returncode == 2 and "zenoh.connect must name a router" in routed.stderr and str(f) in routed.stderr
+    f.write_text("[probe]\nidd = 3\n")
+    typo = _run("--config", str(f))
+    assert typo.returncode == 2 and "unknown key probe.idd" in typo.stderr
+    missing = _run("--config", str(tmp_path / "nope.toml"))
+    assert missing.returncode == 2 and "cannot read configuration" in missing.stderr
+    refused = _run("--set", 'zenoh.options={"transport/nonsense" = 1}')
+    assert refused.returncode == 2 and "transport/nonsense" in refused.stderr
+
+
+def test_systemd_notifications_over_a_datagram_socket(tmp_path):
+    path = str(tmp_path / "notify.sock")
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(path)
+    sock.settimeout(2.0)
+    try:
+        n = Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "2000000", "WATCHDOG_PID": str(os.getpid())})
+        assert n.enabled and n.watchdog_interval_s == 1.0
+        assert n.ready("publishing cpe/x/")
+        assert sock.recv(4096) == b"READY=1\nSTATUS=publishing cpe/x/"
+        assert n.watchdog()
+        assert sock.recv(4096) == b"WATCHDOG=1"
+        assert n.stopping()
+        assert sock.recv(4096) == b"STOPPING=1"
+        n.close()
+    finally:
+        sock.close()
+    # Another process's watchdog, no socket, a vanished manager: all quiet no-ops.
+    assert Notifier({"NOTIFY_SOCKET": path, "WATCHDOG_USEC": "1000", "WATCHDOG_PID": "1"}).watchdog_interval_s is None
+    off = Notifier({})
+    assert not off.enabled and not off.ready() and off.watchdog_interval_s is None
+    assert not Notifier({"NOTIFY_SOCKET": str(tmp_path / "gone.sock")}).ready()
+
+
+def test_abstract_notify_socket():
+    name = f"cpe-test-{os.getpid()}"
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind("\0" + name)
+    sock.settimeout(2.0)
+    try:
+        assert Notifier({"NOTIFY_SOCKET": "@" + name}).ready()
+        assert sock.recv(64) == b"READY=1"
+    finally:
+        sock.close()
+
+
+def test_rate_limited_structured_log(caplog):
+    t = [0.0]
+    log = RateLimitedLog(logging.getLogger("cpe.test"), interval_s=5.0, clock=lambda: t[0])
+    with caplog.at_level(logging.WARNING, logger="cpe.test"):
+        for i in range(100):
+            t[0] = i * 0.1  # 10 s of a message every 0.1 s
+            log.warning("bad_chunk", error="crc mismatch", n=i)
+        log.warning("other", x=1.5)
+    msgs = [r.getMessage() for r in caplog.records]
+    assert msgs == ['bad_chunk error="crc mismatch" n=0', 'bad_chunk error="crc mismatch" n=50 suppressed=49', "other x=1.5"]
+    assert logfmt("e", a="", b='say "hi"', c=2) == 'e a="" b="say \\"hi\\"" c=2'
+
+
+@pytest.mark.parametrize("args", [["--help"]])
+def test_run_help_is_fast_and_says_what_it_does(args):
+    out = _run(*args, timeout=30)
+    assert out.returncode == 0 and "simulated probe" in out.stdout
