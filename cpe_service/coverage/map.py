@@ -20,6 +20,11 @@ A pose paints (sweeps the footprint from the previous pose) when all hold:
   ``omega_deg`` are numbers.  Without an encoder (``axial_mm`` null) nothing
   can be painted; the record says so once in its warnings.
 
+A step between two poses that moves mostly across the scan direction (more
+than 60 deg off body x: sliding the probe along its array to the next track
+before pressing ``index``) is still swept, but it paints next to nothing and
+is left out of the track's extents, bands and drift.
+
 Consecutive usable poses are joined unless they are more than
 :data:`MAX_STEP_MM` apart on the chart or :data:`MAX_STEP_S` apart in time (a
 jump, not motion): the sweep breaks there but the track goes on.
@@ -51,9 +56,11 @@ Coverage events (dicts ``{"t_s", "event", ...}``)
 Region of interest
 ------------------
 ``coverage.roi`` when configured (cells whose centres lie inside it);
-otherwise the bounding box of the covered cells: their axial range, and the
-shortest arc (clockwise, possibly across 12:00) holding every covered row,
-the whole circumference when every row has something.  In that automatic
+otherwise the bounding box of the covered cells: their axial range, less
+the ragged ends (end columns holding less than half the median column's
+covered cells: a track that overshot by a few mm), and the shortest arc
+(clockwise, possibly across 12:00) holding every covered row of it, the whole
+circumference when every row has something.  In that automatic
 box an uncovered region touching its first or last clock row is the ragged
 edge of the scanned band (a drifting outer track), not a hole, and is not a
 gap; with a configured ROI every uncovered region inside it is a gap.
@@ -273,7 +280,6 @@ class CoverageMap:
         steps = np.mod(steps + 0.5 * circ, circ) - 0.5 * circ
         vv = prev + np.cumsum(steps)
         self._v_prev = float(vv[-1])
-        tr.add_path(uv, vv)
         # sweeps between consecutive usable poses (and from the last pose of the previous call)
         linked = np.diff(idx) == 1
         if self._last is not None and idx[0] == 0:
@@ -292,7 +298,16 @@ class CoverageMap:
         left, right = footprint_ends(uv, vv, av, self.footprint_width_mm, self.footprint_offset_mm)
         j = np.flatnonzero(linked)  # sweep from j to j + 1
         ends = np.stack([left[j], right[j], left[j + 1], right[j + 1]], axis=1)
-        tr.add_sweeps(ends)
+        # a scanning step moves mostly along the scan direction (within 60 deg of body x);
+        # sliding along the array (to the next track) paints ~nothing and is no part of the track's shape
+        du, dv = uv[j + 1] - uv[j], vv[j + 1] - vv[j]
+        a_rad = np.radians(av[j])
+        advance = np.abs(du * np.cos(a_rad) - dv * np.sin(a_rad))
+        scan_step = (advance >= 0.5 * np.hypot(du, dv)) & (advance > 1e-3)  # standing still is no scan step
+        if scan_step.any():
+            k = j[scan_step]
+            tr.add_steps(uv[k], vv[k], uv[k + 1], vv[k + 1])
+            tr.add_sweeps(ends[scan_step])
         cols, rows, sweep = sweep_cells(
             ends[:, 0], ends[:, 1], ends[:, 2], ends[:, 3], self.grid.axial_cell_mm, self.grid.arc_cell_mm
         )
@@ -402,7 +417,12 @@ class CoverageMap:
         if cols is None:
             return None
         c0, c1 = cols
-        rows_any = self.grid.counts(c0, c1).any(axis=1)
+        counts = self.grid.counts(c0, c1)
+        # trim the ragged axial ends: columns holding less than half the typical column's coverage
+        per_col = np.count_nonzero(counts, axis=0)
+        keep = np.flatnonzero(per_col >= 0.5 * np.median(per_col[per_col > 0]))
+        c0, c1 = c0 + int(keep[0]), c0 + int(keep[-1]) + 1
+        rows_any = counts[:, keep[0] : keep[-1] + 1].any(axis=1)
         n = self.grid.n_rows
         if rows_any.all():
             return c0, c1, 0, n, True

@@ -7,8 +7,11 @@ A track keeps, in bounded memory:
 * least-squares sums of omega against axial for the drift (the corkscrew
   effect): ``drift_deg_per_m`` is the slope of M's unwrapped clock angle
   against its axial position, in degrees per metre of axial travel, positive
-  when omega grows downstream.  It is reported once the track's axial extent
-  reaches :data:`MIN_DRIFT_LENGTH_MM` (a shorter track's slope is noise);
+  when omega grows downstream.  Each step between two poses is one sample at
+  its midpoint weighted by its axial length, so time spent standing still or
+  sliding sideways to the next track before pressing the index button does
+  not bend the fit.  It is reported once the track's axial extent reaches
+  :data:`MIN_DRIFT_LENGTH_MM` (a shorter track's slope is noise);
 * two *bands*: for every axial cell, the lowest and highest arc the footprint
   edges reached there (used for axial tracks), and for every arc cell the
   lowest and highest axial position (used for circumferential tracks).  The
@@ -153,9 +156,9 @@ class Track:
     # swept band extents (footprint ends)
     f_axial: list[float] = field(default_factory=lambda: [math.inf, -math.inf])
     f_arc: list[float] = field(default_factory=lambda: [math.inf, -math.inf])
-    # least squares of arc (mm, unwrapped) against axial (mm), about a reference point
+    # weighted least squares of arc (mm, unwrapped) against axial (mm), about a reference point
     ref: tuple[float, float] | None = None
-    n: int = 0
+    n: float = 0.0  # sum of weights (mm of axial travel)
     su: float = 0.0
     sv: float = 0.0
     suu: float = 0.0
@@ -164,21 +167,22 @@ class Track:
     overlap_warned: bool = False
     drift_warned: bool = False
 
-    def add_path(self, axial_mm: np.ndarray, arc_mm: np.ndarray) -> None:
-        """M positions (arc unwrapped along the track) for extents and drift."""
-        if len(axial_mm) == 0:
+    def add_steps(self, u0: np.ndarray, v0: np.ndarray, u1: np.ndarray, v1: np.ndarray) -> None:
+        """Steps of M from (u0, v0) to (u1, v1) (mm, arc unwrapped along the track): extents and drift."""
+        if len(u0) == 0:
             return
         if self.ref is None:
-            self.ref = (float(axial_mm[0]), float(arc_mm[0]))
-        u = axial_mm - self.ref[0]
-        v = arc_mm - self.ref[1]
-        self.n += len(u)
-        self.su += float(u.sum())
-        self.sv += float(v.sum())
-        self.suu += float(u @ u)
-        self.suv += float(u @ v)
-        self.m_axial = [min(self.m_axial[0], float(axial_mm.min())), max(self.m_axial[1], float(axial_mm.max()))]
-        self.m_arc = [min(self.m_arc[0], float(arc_mm.min())), max(self.m_arc[1], float(arc_mm.max()))]
+            self.ref = (float(u0[0]), float(v0[0]))
+        w = np.abs(u1 - u0)
+        u = 0.5 * (u0 + u1) - self.ref[0]
+        v = 0.5 * (v0 + v1) - self.ref[1]
+        self.n += float(w.sum())
+        self.su += float(w @ u)
+        self.sv += float(w @ v)
+        self.suu += float(w @ (u * u))
+        self.suv += float(w @ (u * v))
+        self.m_axial = [min(self.m_axial[0], float(min(u0.min(), u1.min()))), max(self.m_axial[1], float(max(u0.max(), u1.max())))]
+        self.m_arc = [min(self.m_arc[0], float(min(v0.min(), v1.min()))), max(self.m_arc[1], float(max(v0.max(), v1.max())))]
 
     def add_sweeps(self, ends: np.ndarray) -> None:
         """Footprint ends before/after each sweep: (N, 4, 2) as left0, right0, left1, right1."""
@@ -206,10 +210,10 @@ class Track:
 
     def drift_deg_per_m(self, circumference_mm: float) -> float | None:
         """Least-squares slope of omega against axial (deg/m), None for short or circumferential tracks."""
-        if self.n < 3 or self.axial_extent_mm < MIN_DRIFT_LENGTH_MM or self.circumferential:
+        if self.axial_extent_mm < MIN_DRIFT_LENGTH_MM or self.circumferential:
             return None
         den = self.n * self.suu - self.su * self.su
-        if den <= 0:
+        if not den > 1e-9 * self.n * self.suu:
             return None
         slope_mm_per_mm = (self.n * self.suv - self.su * self.sv) / den
         return slope_mm_per_mm * 360.0 / circumference_mm * 1000.0
