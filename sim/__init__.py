@@ -93,4 +93,35 @@ def simulate(name: str, seed: int = 0, duration_s: float | None = None, **params
     return SimResult(capture, truth, scn.config, errors, meta)
 
 
-__all__ = ["SCENARIOS", "SimResult", "simulate", "TRUTH_COLUMNS", "generator"]
+def truth_csv(truth: dict[str, np.ndarray]) -> str:
+    """The truth as CSV text: header ``TRUTH_COLUMNS``, one row per sensor-0 sample
+    (t_s and angles to 1e-6, mm to 1e-4, on_pipe 0/1; ``nan`` where undefined)."""
+    cols = [
+        np.char.mod("%.6f", truth["t_s"]),
+        np.char.mod("%.6f", truth["omega_deg"]),
+        np.char.mod("%.6f", truth["alpha_deg"]),
+        np.char.mod("%.4f", truth["axial_mm"]),
+        np.char.mod("%.4f", truth["arc_mm"]),
+        np.asarray(truth["on_pipe"]).astype(int).astype(str),
+    ]
+    rows = [",".join(TRUTH_COLUMNS)]
+    if len(truth["t_s"]):
+        joined = cols[0]
+        for c in cols[1:]:
+            joined = np.char.add(np.char.add(joined, ","), c)
+        rows.extend(joined.tolist())
+    return "\n".join(rows) + "\n"
+
+
+def read_truth_csv(text: str) -> dict[str, np.ndarray]:
+    """Parse :func:`truth_csv` output (or sample_capture's truth.csv) back into arrays."""
+    lines = [ln for ln in text.splitlines() if ln.strip()]
+    header = lines[0].split(",")
+    data = np.array([[float(v) for v in ln.split(",")] for ln in lines[1:]]).reshape(-1, len(header))
+    out = {h: data[:, i] for i, h in enumerate(header)}
+    if "on_pipe" in out:
+        out["on_pipe"] = out["on_pipe"].astype(bool)
+    return out
+
+
+__all__ = ["SCENARIOS", "SimResult", "simulate", "TRUTH_COLUMNS", "generator", "truth_csv", "read_truth_csv"]

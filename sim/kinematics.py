@@ -97,14 +97,14 @@ class Impact:
     """A tap: a damped oscillation of acceleration along the outward normal.
 
     ``a(t) = peak * exp(-(t - t0)/decay) * sin(2 pi f (t - t0))`` for t >= t0
-    (m/s^2 in P along n(omega)); its displacement (well under 1 mm) is left out
-    of the pose.
+    (m/s^2 in P along n(omega)); its displacement (a millimetre or two for
+    the slow taps a 200 Hz sensor can see) is left out of the pose.
     """
 
     t0: float
     peak_mps2: float
-    freq_hz: float = 120.0
-    decay_s: float = 0.006
+    freq_hz: float = 30.0
+    decay_s: float = 0.02
 
     def accel(self, t: np.ndarray) -> np.ndarray:
         dt = np.asarray(t, dtype=float) - self.t0

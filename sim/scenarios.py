@@ -446,7 +446,7 @@ def _taps(name, p, seed, duration_s):
     times = np.linspace(3.0, duration_s - 2.0, n) + rng.uniform(-0.3, 0.3, n)
     lo, hi = p["tap_g"]
     peaks = rng.uniform(lo, hi, n) * STANDARD_GRAVITY
-    s.impacts = [Impact(float(t), float(a), float(rng.uniform(80, 160)), float(rng.uniform(0.004, 0.01))) for t, a in zip(times, peaks)]
+    s.impacts = [Impact(float(t), float(a), float(rng.uniform(20, 40)), float(rng.uniform(0.015, 0.03))) for t, a in zip(times, peaks)]
     s.t = duration_s
     meta = {"taps": [{"t_s": float(i.t0), "peak_g": i.peak_mps2 / STANDARD_GRAVITY, "freq_hz": i.freq_hz, "decay_s": i.decay_s} for i in s.impacts],
             "placements": [{"t_from_s": 0.0, "t_to_s": duration_s, "alpha_deg": p["alpha_deg"], "omega_deg": p["omega_deg"]}]}
