@@ -697,6 +697,12 @@ def build(name: str, seed: int = 0, duration_s: float | None = None, **params: A
     if not isinstance(seed, (int, np.integer)) or seed < 0:
         raise ConfigurationError(f"seed must be a non-negative integer, got {seed!r}")
     p = {**known, **params}
+    if p["loop"]:
+        # The pattern keeps its natural length; duration_s is how long to stream it.
+        scn = fn(name, p, int(seed), None)
+        if duration_s is not None:
+            scn.duration_s = float(duration_s)
+        return scn
     return fn(name, p, int(seed), duration_s)
 
 
