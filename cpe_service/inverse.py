@@ -62,10 +62,14 @@ SIDE_CHI2 = 9.0
 """Solutions within this chi-square of the best fit are indistinguishable from
 gravity alone; the heading hint (or the prior) chooses among them."""
 
+RESIDUAL_TOL = 0.05
+"""A best fit whose residual exceeds this fraction of g is no solution (wrong
+mounts, probe geometry or incline, or a moving probe)."""
+
 VAR_MAX = np.pi**2 / 3.0
 """rad^2: variance of an angle uniform on the circle, caps the covariance."""
 
-MAX_ITER = 60
+MAX_ITER = 30
 STEP_TOL = 1e-13
 """rad: the iteration stops when a step is smaller than this."""
 
@@ -185,59 +189,87 @@ def _gauss_newton(
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Damped Gauss-Newton (Levenberg-Marquardt) on |f_B(a, w) - target|^2, vectorized.
 
+    The array twin of :func:`_gn_point` (same steps, same stopping rules),
+    on the components of :func:`cpe_service.geometry._kernel`; start points
+    that have stopped leave the working set.
+
     Args:
         alpha, omega: start points (M,) rad; target (M, 3) m/s^2; used (M,)
             bool: the start points to refine (the others are left alone).
     Returns:
         alpha, omega, cost (M,) (m/s^2)^2, J (M, 3, 2) at the solution,
-        iterations (M,), converged (M,) bool.  Starts where the probe cannot
-        rest get cost inf and converged False.
+        iterations (M,), converged (M,) bool.  Unused starts and starts where
+        the probe cannot rest get cost inf and converged False.
     """
-    a = alpha.astype(float).copy()
-    w = omega.astype(float).copy()
-    f, jac, valid = reading_and_jacobian(a, w, probe, pipe, g)
-    r = f - target
-    valid = valid & used
-    cost = np.where(valid, np.einsum("mi,mi->m", r, r), np.inf)
-    lam = np.full(a.shape, 1e-6)
-    iters = np.zeros(a.shape, dtype=int)
-    done = ~valid
-    converged = np.zeros(a.shape, dtype=bool)
+    consts = _kernel_constants(probe, pipe, g)
+    m = alpha.shape[0]
+    out_a = np.asarray(alpha, dtype=float).copy()
+    out_w = np.asarray(omega, dtype=float).copy()
+    out_cost = np.full(m, np.inf)
+    out_jac = np.zeros((m, 6))
+    out_it = np.zeros(m, dtype=int)
+    out_conv = np.zeros(m, dtype=bool)
+
+    def evaluate(a, w, bx, by, bz):
+        o = _kernel(np.cos(a), np.sin(a), np.cos(w), np.sin(w), *consts, np.sqrt, np.where)
+        rx, ry, rz = o[0] - bx, o[1] - by, o[2] - bz
+        return o[3:9], rx, ry, rz, np.where(o[9], rx * rx + ry * ry + rz * rz, np.inf), o[9]
+
+    idx = np.flatnonzero(used)
+    a, w = out_a[idx], out_w[idx]
+    bx, by, bz = target[idx, 0], target[idx, 1], target[idx, 2]
+    jac, rx, ry, rz, cost, valid = evaluate(a, w, bx, by, bz)
+    out_cost[idx] = cost
+    keep = valid
+    idx, a, w, bx, by, bz, rx, ry, rz, cost = (v[keep] for v in (idx, a, w, bx, by, bz, rx, ry, rz, cost))
+    jac = tuple(v[keep] for v in jac)
+    lam = np.full(idx.shape, 1e-6)
     floor = (1e-15 * g) ** 2
-    idx = np.flatnonzero(~done)
-    for _ in range(max_iter):
+    eps = 1e-9 * g * g
+    for it in range(1, max_iter + 1):
         if idx.size == 0:
             break
-        j_i = jac[idx]
-        r_i = r[idx]
+        ja0, ja1, ja2, jw0, jw1, jw2 = jac
         # normal equations  (J^T J + lam diag(J^T J) + lam eps I) delta = -J^T r
-        jtj = np.einsum("mia,mib->mab", j_i, j_i)
-        jtr = np.einsum("mia,mi->ma", j_i, r_i)
-        d = np.stack([jtj[:, 0, 0], jtj[:, 1, 1]], -1)
-        lam_i = lam[idx]
-        a11 = jtj[:, 0, 0] + lam_i * (d[:, 0] + 1e-9 * g * g)
-        a22 = jtj[:, 1, 1] + lam_i * (d[:, 1] + 1e-9 * g * g)
-        a12 = jtj[:, 0, 1]
-        det = a11 * a22 - a12 * a12
-        da = -(a22 * jtr[:, 0] - a12 * jtr[:, 1]) / det
-        dw = -(a11 * jtr[:, 1] - a12 * jtr[:, 0]) / det
-        a_new = a[idx] + da
-        w_new = w[idx] + dw
-        f_new, j_new, v_new = reading_and_jacobian(a_new, w_new, probe, pipe, g)
-        r_new = f_new - target[idx]
-        c_new = np.where(v_new, np.einsum("mi,mi->m", r_new, r_new), np.inf)
-        accept = c_new <= cost[idx]
-        acc = idx[accept]
-        a[acc], w[acc], cost[acc] = a_new[accept], w_new[accept], c_new[accept]
-        f[acc], jac[acc], r[acc] = f_new[accept], j_new[accept], r_new[accept]
-        lam[idx] = np.where(accept, np.maximum(lam_i * 0.1, 1e-12), lam_i * 10.0)
-        iters[idx] += 1
-        step = np.hypot(da, dw)
-        fin = (accept & ((step < STEP_TOL) | (c_new < floor))) | (~accept & (lam[idx] > 1e12))
-        converged[idx] = fin & (accept | (lam[idx] > 1e12))
-        idx = idx[~fin]
-    converged &= valid
-    return a, w, cost, jac, iters, converged
+        h11 = ja0 * ja0 + ja1 * ja1 + ja2 * ja2
+        h22 = jw0 * jw0 + jw1 * jw1 + jw2 * jw2
+        h12 = ja0 * jw0 + ja1 * jw1 + ja2 * jw2
+        g1 = ja0 * rx + ja1 * ry + ja2 * rz
+        g2 = jw0 * rx + jw1 * ry + jw2 * rz
+        a11 = h11 + lam * (h11 + eps)
+        a22 = h22 + lam * (h22 + eps)
+        det = a11 * a22 - h12 * h12
+        da = -(a22 * g1 - h12 * g2) / det
+        dw = -(a11 * g2 - h12 * g1) / det
+        jac_n, sx, sy, sz, c_n, _ = evaluate(a + da, w + dw, bx, by, bz)
+        acc = c_n <= cost
+        a = np.where(acc, a + da, a)
+        w = np.where(acc, w + dw, w)
+        rx, ry, rz = np.where(acc, sx, rx), np.where(acc, sy, ry), np.where(acc, sz, rz)
+        cost = np.where(acc, c_n, cost)
+        jac = tuple(np.where(acc, u, v) for u, v in zip(jac_n, jac))
+        lam = np.where(acc, np.maximum(lam * 0.1, 1e-12), lam * 10.0)
+        # stop: a tiny accepted step or an exact fit; or no step reduces the
+        # cost (a minimum to working precision)
+        fin = (acc & ((np.hypot(da, dw) < STEP_TOL) | (cost < floor))) | (lam > 1e12)
+        if it == max_iter:
+            conv = fin
+            fin = np.ones(idx.shape, dtype=bool)
+        else:
+            conv = fin
+        if np.any(fin):
+            f_idx = idx[fin]
+            out_a[f_idx], out_w[f_idx], out_cost[f_idx] = a[fin], w[fin], cost[fin]
+            out_jac[f_idx] = np.stack([v[fin] for v in jac], -1)
+            out_it[f_idx] = it
+            out_conv[f_idx] = conv[fin]
+            live = ~fin
+            idx, a, w, bx, by, bz, rx, ry, rz, cost, lam = (
+                v[live] for v in (idx, a, w, bx, by, bz, rx, ry, rz, cost, lam)
+            )
+            jac = tuple(v[live] for v in jac)
+    # J (M, 3, 2): columns d/dalpha, d/domega
+    return out_a, out_w, out_cost, out_jac.reshape(m, 2, 3).transpose(0, 2, 1), out_it, out_conv
 
 
 def _pick(cond: bool, x: float, y: float) -> float:
@@ -289,17 +321,28 @@ def _gn_point(a: float, w: float, b: tuple[float, float, float], consts: tuple, 
     return a, w, cost, o[3:9], max_iter, False
 
 
-ROOT_GRID = 360
-"""Headings sampled (one per degree) to bracket the solutions of the 1-D reduction."""
+ROOT_GRID = 72
+"""Headings sampled (every 5 deg) to bracket the solutions of the 1-D reduction."""
 
 MAX_ROOTS = 12
 """At most this many bracketed solutions per reading are refined."""
+
+ROOT_NEWTON = 3
+"""Safeguarded Newton steps on each bracketed root of the 1-D reduction."""
+
+EDGE_ROOT = 0.5
+"""Grid headings next to infeasible ones are starts when |h| is below this fraction of |b|."""
+
+ROOT_CHUNK = 4096
+"""Readings per chunk of the heading grid (keeps the (chunk, grid) arrays in cache)."""
 
 NEAR_ROOT = 0.05
 """A local minimum of |h| below this fraction of |b| is refined too (a double root)."""
 
 
-def _root_starts(target: np.ndarray, probe: Probe, pipe: Pipe) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _root_starts(
+    target: np.ndarray, probe: Probe, pipe: Pipe
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Every solution of the exact 1-D reduction, bracketed on a heading grid.
 
     The body frame at (a, w) is ``R_PB = Rx(w) R0(a)`` with ``R0(a) = [x y z]``
@@ -309,14 +352,19 @@ def _root_starts(target: np.ndarray, probe: Probe, pipe: Pipe) -> tuple[np.ndarr
     ``h(a) = p ca bx - sa by - q ca bz - |b| sin i = 0`` (p, q: cosine and sine
     of the probe's pitch at the top, from the forward model), linear in b:
     it is sampled on :data:`ROOT_GRID` headings for all readings at once
-    (a matrix product), each sign change gives a heading by linear
-    interpolation, and ``w = atan2(v1, v2)`` follows from the other two
-    components.  A large probe on a small pipe has up to six poses per
-    reading near 12:00 / 6:00 and crossways; the thesis's approximation
-    (eqs 4.2-4.3) finds only two of them.
+    (a matrix product, in chunks of rows), each sign change gives a heading
+    by linear interpolation, and ``w = atan2(v1, v2)`` follows from the other
+    two components.  Double roots do not change sign (at 12:00 / 6:00 on a
+    level pipe ``h = ca (p bx - q bz)`` and the pitch is extremal at a = 0,
+    180 deg), so local minima of |h| below :data:`NEAR_ROOT` |b| are starts
+    too.  A large probe on a small pipe has up to six poses per reading near
+    12:00 / 6:00 and crossways; the thesis's approximation (eqs 4.2-4.3)
+    finds only two of them.
 
     Returns:
-        alpha, omega (N, MAX_ROOTS) rad and ``used`` (N, MAX_ROOTS) bool.
+        alpha, omega (N, MAX_ROOTS) rad, ``used`` (N, MAX_ROOTS) bool, and
+        ``clustered`` (N,) bool: not exactly two clean sign changes (solutions
+        may lie closer together than a grid step).
     Raises:
         GeometryError: the probe cannot rest on the pipe at any heading.
     """
@@ -330,72 +378,101 @@ def _root_starts(target: np.ndarray, probe: Probe, pipe: Pipe) -> tuple[np.ndarr
     q, p = unit[:, 0], unit[:, 2]
     ca, sa = np.cos(grid), np.sin(grid)
     m0 = np.stack([p * ca, -sa, -q * ca])  # (3, G): h + |b| sin i = b @ m0
-    norm = np.linalg.norm(target, axis=-1, keepdims=True)
-    h = target @ m0 - norm * np.sin(pipe.incline_rad)
-    h_next = np.roll(h, -1, axis=-1)
     ok = valid & np.roll(valid, -1)
-    cross = ok & ((h == 0.0) | (h * h_next < 0.0))
-    # double roots (12:00 / 6:00 on a level pipe: h = ca (p bx - q bz) with an
-    # extremum of the pitch at a = 0, 180 deg) do not change sign: local minima
-    # of |h| below NEAR_ROOT * |b| are starts too
-    mag = np.abs(h)
-    near = ok & (mag <= np.roll(mag, 1, axis=-1)) & (mag <= np.abs(h_next)) & (mag < NEAR_ROOT * norm) & ~cross
-    near &= ~np.roll(cross, 1, axis=-1)
-    rows, cols = np.nonzero(cross | near)
-    first = np.searchsorted(rows, rows, side="left")
-    rank = np.arange(rows.size) - first
-    keep = rank < MAX_ROOTS
-    rows, cols, rank = rows[keep], cols[keep], rank[keep]
-    h0, h1 = h[rows, cols], h_next[rows, cols]
-    frac = np.where(cross[rows, cols] & (h0 != 0.0), h0 / np.where(h0 == h1, 1.0, h0 - h1), 0.0)
-    a_root = grid[cols] + frac * (2.0 * np.pi / ROOT_GRID)
-    unit_r, _, _ = reading_and_jacobian(a_root, 0.0, probe, level, 1.0)
-    qr, pr = unit_r[:, 0], unit_r[:, 2]
-    b = target[rows]
-    car, sar = np.cos(a_root), np.sin(a_root)
-    v1 = pr * sar * b[:, 0] + car * b[:, 1] - qr * sar * b[:, 2]
-    v2 = qr * b[:, 0] + pr * b[:, 2]
+    edge = valid & ~(np.roll(valid, -1) & np.roll(valid, 1))
+    si = np.sin(pipe.incline_rad)
     n = target.shape[0]
     alpha = np.zeros((n, MAX_ROOTS))
     omega = np.zeros((n, MAX_ROOTS))
     used = np.zeros((n, MAX_ROOTS), dtype=bool)
-    alpha[rows, rank] = a_root
-    omega[rows, rank] = np.arctan2(v1, v2)
-    used[rows, rank] = True
-    return alpha, omega, used
+    clustered = np.zeros(n, dtype=bool)
+    for lo in range(0, n, ROOT_CHUNK):
+        b = target[lo : lo + ROOT_CHUNK]
+        norm = np.sqrt(np.einsum("ni,ni->n", b, b))[:, None]
+        h = b @ m0 - norm * si
+        h_next = np.roll(h, -1, axis=-1)
+        cross = ok & ((h == 0.0) | (h * h_next < 0.0))
+        mag = np.abs(h)
+        h_prev = np.roll(h, 1, axis=-1)
+        # local extrema of h near zero: double roots or two roots in one cell
+        dip = ok & (mag < NEAR_ROOT * norm) & ((h_prev - h) * (h_next - h) > 0.0)
+        near = ok & (mag < NEAR_ROOT * norm) & (mag <= np.abs(h_prev)) & (mag <= np.abs(h_next))
+        near &= ~(cross | np.roll(cross, 1, axis=-1))
+        # a solution next to a heading where the probe cannot rest is not bracketed
+        near |= edge & (mag < EDGE_ROOT * norm)
+        rows, cols = np.nonzero(cross | near)
+        rank = np.arange(rows.size) - np.searchsorted(rows, rows, side="left")
+        keep = rank < MAX_ROOTS
+        rows, cols, rank = rows[keep], cols[keep], rank[keep]
+        h0, h1 = h[rows, cols], h_next[rows, cols]
+        frac = np.where(cross[rows, cols] & (h0 != 0.0), h0 / np.where(h0 == h1, 1.0, h0 - h1), 0.0)
+        step = 2.0 * np.pi / ROOT_GRID
+        a_root = grid[cols] + frac * step
+        br = b[rows]
+        c_i = si * norm[rows, 0]
+        # safeguarded Newton on h inside each bracket [left, right] (bisection when Newton leaves it)
+        bracketed = cross[rows, cols] & (h0 != 0.0)
+        left, right, h_left = grid[cols], grid[cols] + step, h0
+        for _ in range(ROOT_NEWTON):
+            unit_r, jac_r, _ = reading_and_jacobian(a_root, 0.0, probe, level, 1.0)
+            qr, pr, dq, dp = unit_r[:, 0], unit_r[:, 2], jac_r[:, 0, 0], jac_r[:, 2, 0]
+            car, sar = np.cos(a_root), np.sin(a_root)
+            hx = (pr * car) * br[:, 0] - sar * br[:, 1] - (qr * car) * br[:, 2] - c_i
+            dh = (dp * car - pr * sar) * br[:, 0] - car * br[:, 1] - (dq * car - qr * sar) * br[:, 2]
+            same = (hx > 0.0) == (h_left > 0.0)
+            left, h_left = np.where(same, a_root, left), np.where(same, hx, h_left)
+            right = np.where(same, right, a_root)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                a_new = a_root - hx / dh
+            inside = np.isfinite(a_new) & (a_new > left) & (a_new < right)
+            a_root = np.where(bracketed & (hx != 0.0), np.where(inside, a_new, 0.5 * (left + right)), a_root)
+        unit_r, _, _ = reading_and_jacobian(a_root, 0.0, probe, level, 1.0)
+        qr, pr = unit_r[:, 0], unit_r[:, 2]
+        car, sar = np.cos(a_root), np.sin(a_root)
+        v1 = pr * sar * br[:, 0] + car * br[:, 1] - qr * sar * br[:, 2]
+        v2 = qr * br[:, 0] + pr * br[:, 2]
+        alpha[lo + rows, rank] = a_root
+        omega[lo + rows, rank] = np.arctan2(v1, v2)
+        used[lo + rows, rank] = True
+        # near a small extremum of h a second root may share a cell
+        clustered[lo : lo + ROOT_CHUNK] = (np.count_nonzero(cross, -1) != 2) | np.any(dip, -1)
+    return alpha, omega, used, clustered
 
 
 def _starts(
-    target: np.ndarray, probe: Probe, pipe: Pipe, g: float, heading_hint, prior
+    target: np.ndarray, probe: Probe, pipe: Pipe, g: float, heading_hint, prior, hint_always: bool = False
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Start points (N, S) rad and which are used, for body-frame targets (N, 3).
 
     Every bracketed solution of the exact 1-D reduction
     (:func:`_root_starts`), the thesis's analytical approximation (both signs
     of sin omega) where the reduction found none (a reading far from any
-    pose), and the prior pose when given, else the hint's heading with the
-    approximation's two omegas.  Start headings where the probe cannot rest
+    pose), and the prior pose when given, else, where the reduction's
+    solutions may cluster (or always, for one reading: ``hint_always``), the
+    hint's heading with the approximation's two omegas.  Start headings where the probe cannot rest
     are moved to the nearest heading where it can.
     """
     a_apx, w_apx = approximate(target, pipe, g)
-    a_rt, w_rt, used_rt = _root_starts(target, probe, pipe)
-    # the approximation is refined only where the grid found nothing
-    fallback = np.broadcast_to(~np.any(used_rt, -1, keepdims=True), a_apx.shape)
+    a_rt, w_rt, used_rt, clustered = _root_starts(target, probe, pipe)
+    # the approximation is refined where the grid found nothing
+    fallback = np.broadcast_to(~np.any(used_rt, -1)[:, None], a_apx.shape)
     parts_a, parts_w, parts_u = [a_apx, a_rt], [w_apx, w_rt], [fallback, used_rt]
     if prior is not None:
         pa, pw = (np.broadcast_to(np.asarray(v, dtype=float).reshape(-1, 1), a_apx[..., :1].shape) for v in prior)
+        parts_u.append(np.ones(pa.shape, bool))
     else:
-        # near 12:00 / 6:00 twin solutions cluster within a grid step: start at the hint too
+        # where solutions may cluster within a grid step, start at the hint too
         pa = np.broadcast_to(np.asarray(heading_hint, dtype=float).reshape(-1, 1), a_apx.shape)
         pw = w_apx
+        parts_u.append(np.broadcast_to((clustered | hint_always)[:, None], a_apx.shape))
     parts_a.append(pa)
     parts_w.append(pw)
-    parts_u.append(np.ones(pa.shape, bool))
     a0 = np.concatenate(parts_a, -1)
     w0 = np.concatenate(parts_w, -1)
     used = np.concatenate(parts_u, -1)
-    _, _, v0 = reading_and_jacobian(a0, w0, probe, pipe, g)
-    bad = used & ~v0
+    _, _, v0 = reading_and_jacobian(a0[used], w0[used], probe, pipe, g)
+    bad = np.zeros(used.shape, dtype=bool)
+    bad[used] = ~v0
     if np.any(bad):
         feas = _feasible_alpha(probe, pipe)
         nearest = np.argmin(np.abs(_wrap_alpha(a0[bad][:, None] - feas[None, :])), -1)
@@ -415,6 +492,7 @@ def _select(
     """Index (N,) of the chosen start among S for each reading; arrays are (N, S)."""
     chi = np.where(ok, chi2, np.inf)
     best = chi.min(-1, keepdims=True)
+    best = np.where(np.isfinite(best), best, 0.0)
     plausible = chi <= best + SIDE_CHI2
     if prior is None:
         dist = np.abs(_wrap_alpha(alpha - heading_hint))
@@ -445,11 +523,11 @@ def _prepare(readings, mounts, sigma, g: float, k_axis: int):
     return y, r_bs, s, mag, bad_mag
 
 
-def _solve_arrays(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter):
+def _solve_arrays(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter, hint_always=False):
     """Core over N readings y (N, k, 3): returns chosen (alpha, omega, cov, residual, iters, conv)."""
     n = y.shape[0]
     target, weight = _body_target(y, r_bs, s)
-    a0, w0, used = _starts(target, probe, pipe, g, heading_hint, prior)
+    a0, w0, used = _starts(target, probe, pipe, g, heading_hint, prior, hint_always)
     n_s = a0.shape[-1]
     tgt = np.repeat(target, n_s, axis=0)
     a, w, cost, jac, iters, conv = _gauss_newton(a0.reshape(-1), w0.reshape(-1), tgt, used.reshape(-1), probe, pipe, g, max_iter)
@@ -457,6 +535,7 @@ def _solve_arrays(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter):
     a, w, cost, iters, conv = (v.reshape(shape) for v in (a, w, cost, iters, conv))
     jac = jac.reshape(shape + (3, 2))
     chi2 = weight * cost
+    conv = conv | (chi2 <= SIDE_CHI2)  # stopped early but fits within the noise
     pick = _select(a, w, chi2, conv, heading_hint, prior)
     rows = np.arange(n)
     return _finish(a[rows, pick], w[rows, pick], jac[rows, pick], weight, y, r_bs, probe, pipe, g, iters[rows, pick], conv[rows, pick])
@@ -465,11 +544,12 @@ def _solve_arrays(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter):
 def _solve_point(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter):
     """One reading y (k, 3): multi-start scalar Gauss-Newton, the side selection, the covariance."""
     target, weight = _body_target(y, r_bs, s)
-    a0, w0, used = _starts(target[None], probe, pipe, g, heading_hint, prior)
+    a0, w0, used = _starts(target[None], probe, pipe, g, heading_hint, prior, True)
     consts = _kernel_constants(probe, pipe, g)
     b = (float(target[0]), float(target[1]), float(target[2]))
     sols = [_gn_point(float(a), float(w), b, consts, g, max_iter) for a, w in zip(a0[used], w0[used])]
     a, w, cost, iters, conv = (np.array([[v[i] for v in sols]]) for i in (0, 1, 2, 4, 5))
+    conv = conv | (weight * cost <= SIDE_CHI2)  # stopped early but fits within the noise
     pick = int(_select(a, w, weight * cost, conv, heading_hint, prior)[0])
     j = np.array(sols[pick][3]).reshape(2, 3).T
     return _finish(a[:, pick], w[:, pick], j[None], weight, y[None], r_bs, probe, pipe, g, iters[:, pick], conv[:, pick])
@@ -483,6 +563,8 @@ def _finish(a, w, jac, weight, y, r_bs, probe, pipe, g, iters, conv):
     f, _, _ = reading_and_jacobian(a, w, probe, pipe, g)
     model = np.einsum("ni,kij->nkj", f, r_bs)  # f_S = f_B @ R_BS
     resid = np.sqrt(np.einsum("nkj,nkj->n", model - y, model - y))
+    # no pose of this probe on this pipe explains the reading
+    conv = conv & (resid <= RESIDUAL_TOL * g)
     return _wrap_alpha(a), _wrap_omega(w), cov, resid, iters, conv
 
 
@@ -533,14 +615,15 @@ def solve(
     if method == "gn":
         a, w, cov, resid, it, conv = _solve_point(y[0], r_bs, s, probe, pipe, g, heading_hint, prior, max_iter)
     elif method == "batch":
-        a, w, cov, resid, it, conv = _solve_arrays(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter)
+        a, w, cov, resid, it, conv = _solve_arrays(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter, True)
     elif method == "lm":
         a, w, cov, resid, it, conv = _solve_lm(y[0], r_bs, s, probe, pipe, g, heading_hint, prior, max_iter)
     else:
         raise ValueError(f"method must be 'gn', 'batch' or 'lm', got {method!r}")
     if not conv[0]:
         raise EstimationError(
-            f"inverse model did not converge (residual {resid[0]:.3g} m/s^2 after {int(it[0])} iterations)"
+            f"no pose fits the reading: best residual {resid[0]:.3g} m/s^2 after {int(it[0])} iterations "
+            "(check the sensor mounts, the probe's track and length and the pipe's OD and incline)"
         )
     return InverseResult(float(a[0]), float(w[0]), cov[0], float(resid[0]), int(it[0]), True)
 
@@ -550,7 +633,7 @@ def _solve_lm(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter):
     from scipy.optimize import least_squares
 
     target, weight = _body_target(y, r_bs, s)
-    a0, w0, used = _starts(target[None], probe, pipe, g, heading_hint, prior)
+    a0, w0, used = _starts(target[None], probe, pipe, g, heading_hint, prior, True)
     starts = list(zip(a0[used], w0[used]))
     inv_s = (1.0 / s)[:, None]
 
@@ -573,6 +656,7 @@ def _solve_lm(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter):
         _, _, ok = reading_and_jacobian(res.x[0], res.x[1], probe, pipe, g)
         sols.append((res.x[0], res.x[1], 2.0 * res.cost, bool(ok) and res.status > 0, res.nfev, res.jac))
     a, w, chi2, conv, nfev = (np.array([[v[i] for v in sols]]) for i in range(5))
+    conv = conv | (chi2 <= SIDE_CHI2)  # stopped early but fits within the noise
     pick = int(_select(a, w, chi2, conv, heading_hint, prior)[0])
     _, j_s, _ = reading_and_jacobian(a[0, pick], w[0, pick], probe, pipe, g)
     return _finish(a[:, pick], w[:, pick], j_s[None], weight, y[None], r_bs, probe, pipe, g, nfev[:, pick], conv[:, pick])
@@ -615,6 +699,6 @@ def solve_batch(
     ok = conv & ~bad_mag
     if strict and not np.all(ok):
         bad = np.flatnonzero(~ok)
-        why = "magnitude not near g" if bad_mag[bad[0]] else "no convergence"
+        why = "magnitude not near g" if bad_mag[bad[0]] else f"no pose fits, residual {resid[bad[0]]:.3g} m/s^2"
         raise EstimationError(f"{bad.size} of {y.shape[0]} readings unusable (first: index {bad[0]}, {why})")
     return InverseResult(a, w, cov, resid, it, ok)
