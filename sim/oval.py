@@ -37,19 +37,29 @@ class OvalSurface(PipeSurface):
         self.a = r * (1.0 + 0.5 * ovality)
         self.b = r * (1.0 - 0.5 * ovality)
         self.iterations = iterations
-        h = 0.5 * probe.track_m
-        self._body = np.array([[0.0, h, 0.0], [0.0, -h, 0.0], [probe.length_m, 0.0, 0.0]])  # D1, D2, C in B
 
     def _frame(self, alpha, omega, theta, phi, mu):
         r_pb = rot_x(omega) @ rot_z(alpha) @ rot_y(theta) @ rot_x(phi)
         m = mu[..., None] * np.stack([np.zeros_like(omega), -np.sin(omega), np.cos(omega)], -1)
         return r_pb, m
 
-    def _residual(self, alpha, omega, u):
-        r_pb, m = self._frame(alpha, omega, u[..., 0], u[..., 1], u[..., 2])
-        p = m[..., None, :] + np.einsum("...ij,kj->...ki", r_pb, self._body)  # (..., 3 contacts, 3)
-        # (y/a)^2 + (z/b)^2 - 1, scaled to metres near the surface
-        return 0.5 * self.pipe.radius_m * ((p[..., 1] / self.a) ** 2 + (p[..., 2] / self.b) ** 2 - 1.0)
+    def _residual(self, k_yz: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Ellipse residuals of D1, D2, C (..., 3), scaled to metres near the surface.
+
+        With ``K = Rx(omega) Rz(alpha)`` the contacts are ``p = K (mu e_z + Ry(theta) Rx(phi) c_B)``;
+        ``k_yz`` holds K's rows y and z (..., 2, 3).
+        """
+        theta, phi, mu = u[..., 0], u[..., 1], u[..., 2]
+        h, l = 0.5 * self.probe.track_m, self.probe.length_m
+        ct, st, cp, sp = np.cos(theta), np.sin(theta), np.cos(phi), np.sin(phi)
+        # q = mu e_z + Ry(theta) Rx(phi) c_B for D1 (0, h, 0), D2 (0, -h, 0), C (l, 0, 0)
+        qx = np.stack([h * sp * st, -h * sp * st, l * ct], -1)
+        qy = np.stack([h * cp, -h * cp, np.zeros_like(ct)], -1)
+        qz = np.stack([h * sp * ct + mu, -h * sp * ct + mu, -l * st + mu], -1)
+        k = k_yz[..., None, :, :]
+        py = k[..., 0, 0] * qx + k[..., 0, 1] * qy + k[..., 0, 2] * qz
+        pz = k[..., 1, 0] * qx + k[..., 1, 1] * qy + k[..., 1, 2] * qz
+        return 0.5 * self.pipe.radius_m * ((py / self.a) ** 2 + (pz / self.b) ** 2 - 1.0)
 
     def rest_pose(self, alpha: np.ndarray, omega: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         alpha, omega = np.broadcast_arrays(np.asarray(alpha, float), np.asarray(omega, float))
@@ -57,15 +67,17 @@ class OvalSurface(PipeSurface):
         theta = -np.arcsin(np.clip(r0[..., 2, 0], -1.0, 1.0))
         mu = contacts(alpha, np.zeros_like(alpha), self.probe, self.pipe).m[..., 2]
         u = np.stack([theta, np.zeros_like(theta), mu], -1)
+        k_yz = (rot_x(omega) @ rot_z(alpha))[..., 1:, :]
         steps = np.array([1e-7, 1e-7, 1e-9])
+        eye = np.eye(3)
         for _ in range(self.iterations):
-            f = self._residual(alpha, omega, u)
-            jac = np.stack([(self._residual(alpha, omega, u + steps[j] * np.eye(3)[j]) - f) / steps[j] for j in range(3)], -1)
+            f = self._residual(k_yz, u)
+            jac = np.stack([(self._residual(k_yz, u + steps[j] * eye[j]) - f) / steps[j] for j in range(3)], -1)
             du = np.linalg.solve(jac, -f[..., None])[..., 0]
             u = u + du
             if np.max(np.abs(du[..., 2]), initial=0.0) < 1e-13 and np.max(np.abs(du[..., :2]), initial=0.0) < 1e-12:
                 break
-        f = self._residual(alpha, omega, u)
+        f = self._residual(k_yz, u)
         if not np.all(np.isfinite(f)) or np.max(np.abs(f), initial=0.0) > 1e-9:
             raise GeometryError(f"the probe cannot rest on three contacts of a pipe with ovality {self.ovality:g}")
         return self._frame(alpha, omega, u[..., 0], u[..., 1], u[..., 2])
