@@ -31,7 +31,7 @@ from .protocol import Decoder
 __all__ = ["CaptureWriter", "timed_frames", "Pacer", "parse_speed", "MAX_GAP_S", "sidecar_path"]
 
 MAX_GAP_S = 2.0
-SYNC_INTERVAL_S = 1.0
+SYNC_INTERVAL_S = 0.75  # + the caller's read timeout (0.2 s in cpe record) stays < 1 s
 
 
 def sidecar_path(path: str) -> str:

@@ -79,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
                     if left is not None and left <= 0:
                         reason = "duration reached"
                         break
-                    writer.write(device.read(min(0.25, left) if left is not None else 0.25))
+                    writer.write(device.read(min(0.2, left) if left is not None else 0.2))
                     if device.eof:
                         reason = "end of input"
                         break
