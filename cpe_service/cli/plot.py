@@ -1,0 +1,88 @@
+"""``cpe plot POSES.jsonl [--coverage FILE] -o map.png|svg``: a picture of the coverage.
+
+Draws the unrolled pipe (axial mm across, the clock down the side, 12:00 at
+the top) with the covered cells, the gaps outlined and labelled and the track
+lines, and a clock face with the probe's last position.  The coverage is
+computed from the poses with the configuration's footprint and pipe
+(``--config``); ``--coverage FILE`` shows that record's gaps, tracks and
+warnings instead (a file holding ``{"record": ..., "grid": ...}`` or a record
+with a ``grid`` key also supplies the grid).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from .args import add_config
+
+COMMAND = "plot"
+HELP = "draw the coverage map (unrolled pipe, gaps, tracks) and a clock face to PNG or SVG"
+DESCRIPTION = (
+    "Draw what the probe covered: the unrolled pipe with the covered cells, the gaps outlined and labelled, "
+    "the track lines, and a clock face with the probe's last position."
+)
+
+_SUFFIXES = (".png", ".svg")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("poses", metavar="POSES", help="pose records (.jsonl or .csv), e.g. from `cpe process`")
+    parser.add_argument("-o", "--output", metavar="FILE", required=True, help="picture to write: .png or .svg")
+    parser.add_argument("--coverage", metavar="FILE", help="a coverage record (JSON, e.g. `cpe process --coverage`)")
+    parser.add_argument("--title", help="title of the picture")
+    parser.add_argument("--dpi", type=int, default=150, help="resolution of a PNG (default 150)")
+    add_config(parser)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..config import load_config
+    from ..plot import plot_coverage
+    from ..records import read_poses
+
+    out = Path(args.output)
+    if out.suffix.lower() not in _SUFFIXES:
+        print(f"cpe plot: -o {out}: the picture must end in .png or .svg", file=sys.stderr)
+        return 2
+    if args.config is None:
+        print("cpe plot: no --config given: using the default probe and pipe (pipe.od_mm=507, "
+              "probe.footprint_width_mm=90); pass --config FILE for yours", file=sys.stderr)
+    cfg = load_config(args.config, args.overrides)
+    try:
+        poses = list(read_poses(args.poses))
+    except FileNotFoundError:
+        print(f"cpe plot: {args.poses}: no such file (give the poses from `cpe process ... -o POSES.jsonl`)",
+              file=sys.stderr)
+        return 2
+    except (OSError, ValueError) as exc:
+        print(f"cpe plot: cannot read poses {args.poses}: {exc}", file=sys.stderr)
+        return 2
+    if not poses:
+        print(f"cpe plot: {args.poses} holds no pose records", file=sys.stderr)
+        return 2
+    record = grid = None
+    if args.coverage:
+        try:
+            doc = json.loads(Path(args.coverage).read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            print(f"cpe plot: cannot read the coverage record {args.coverage}: {exc}", file=sys.stderr)
+            return 2
+        if not isinstance(doc, dict):
+            print(f"cpe plot: {args.coverage} is not a coverage record (a JSON object)", file=sys.stderr)
+            return 2
+        record = doc.get("record", doc)
+        grid = doc.get("grid") or record.get("grid")
+        if "covered_fraction" not in record:
+            print(f"cpe plot: {args.coverage} is not a coverage record (no covered_fraction)", file=sys.stderr)
+            return 2
+    try:
+        rec = plot_coverage(out, poses, cfg, record=record, grid=grid, title=args.title, dpi=args.dpi)
+    except OSError as exc:
+        print(f"cpe plot: cannot write {out}: {exc}", file=sys.stderr)
+        return 1
+    n_gaps = len(rec.get("gaps") or [])
+    print(f"{out}: {rec.get('covered_fraction', 0.0):.1%} covered, {len(rec.get('tracks') or [])} tracks, "
+          f"{n_gaps} gap{'s' if n_gaps != 1 else ''}")
+    return 0
