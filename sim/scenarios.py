@@ -26,7 +26,8 @@ Parameters common to all scenarios (``simulate(name, **params)``):
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from types import MappingProxyType
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -42,8 +43,8 @@ from .kinematics import Channel, Impact, PipeSurface, PipeTrajectory, Trajectory
 from .sensor import CALIBRATED, UNCALIBRATED, SensorSpec, UnitErrors, draw_unit
 from .stream import DeviceSpec, FaultPlan
 
-#: Parameters every scenario accepts, with their defaults.
-COMMON: dict[str, Any] = {
+#: Parameters every scenario accepts, with their defaults (read-only).
+COMMON: Mapping[str, Any] = MappingProxyType({
     "ideal": False,
     "calibrated": True,
     "od_mm": 507.0,
@@ -64,7 +65,7 @@ COMMON: dict[str, Any] = {
     "s1_mount": "galperin-45-45",
     "loop": False,
     "probe_id": "cpe-sim",
-}
+})
 
 _ACCEL_CODES = {2: 0x03, 4: 0x05, 8: 0x08, 16: 0x0C}
 _GYRO_CODES = {2000: 0, 1000: 1, 500: 2, 250: 3, 125: 4}
@@ -184,7 +185,7 @@ def _surface(p: dict[str, Any], probe: Probe, pipe_true: Pipe) -> PipeSurface:
     return PipeSurface(probe, pipe_true)
 
 
-def _config(p: dict[str, Any], mounts: dict[str, Any]) -> dict[str, Any]:
+def _config(p: dict[str, Any], mounts: dict[str, Any], heading_hint_deg: float = 0.0) -> dict[str, Any]:
     return {
         "probe": {
             "id": p["probe_id"],
@@ -193,7 +194,7 @@ def _config(p: dict[str, Any], mounts: dict[str, Any]) -> dict[str, Any]:
             "imu_lever_mm": [float(v) for v in p["imu_lever_mm"]],
             "footprint_width_mm": float(p["footprint_width_mm"]),
             "footprint_offset_mm": [0.0, 0.0],
-            "heading_hint_deg": 0.0,
+            "heading_hint_deg": float(heading_hint_deg),
         },
         "pipe": {"od_mm": float(p["od_mm"]), "incline_deg": float(p["incline_deg"])},
         "device": {"url": "file:capture.bin"},
@@ -263,7 +264,7 @@ def _finish(
         name=name,
         trajectory=traj,
         duration_s=duration_s,
-        config=_config(p, mounts),
+        config=_config(p, mounts, round(math.degrees(script.ch["alpha"].start), 6)),
         pipe_true=pipe_true,
         lever_m=np.asarray(p["imu_lever_mm"], dtype=float) * 1e-3,
         units=units,
@@ -302,8 +303,8 @@ def scenario(name: str, description: str, **defaults: Any):
     return deco
 
 
-STATIC_POSES = [(0, 120), (0, 45), (0, 300), (45, 90), (-45, 200), (90, 30), (0, 180), (-90, 260), (30, 330), (150, 100),
-                (-120, 150), (0, 0)]
+STATIC_POSES = ((0, 120), (0, 45), (0, 300), (45, 90), (-45, 200), (90, 30), (0, 180), (-90, 260), (30, 330), (150, 100),
+                (-120, 150), (0, 0))
 
 
 @scenario("static", "placements held still 4 s each at various (alpha, omega), carried between (thesis ch. 5)",
@@ -493,7 +494,7 @@ def _turnaround(name, p, seed, duration_s):
 @scenario("inclined", "placements and a short axial scan on a pipe inclined 10 deg (configured)",
           incline_deg=10.0, hold_s=4.0, carry_s=2.5)
 def _inclined(name, p, seed, duration_s):
-    s, duration_s, meta = _static_like(name, p, seed, duration_s, [(0, 60), (0, 200), (90, 120), (-60, 300)], 22.0)
+    s, duration_s, meta = _static_like(name, p, seed, duration_s, ((0, 60), (0, 200), (90, 120), (-60, 300)), 22.0)
     t0 = s.t
     if duration_s - s.t > 7.0:
         s.move(5.0, axial_mm=300.0)
@@ -504,7 +505,7 @@ def _inclined(name, p, seed, duration_s):
 @scenario("thesis-rig", "the thesis's test rig: b = l = 180 mm on a 507 mm OD pipe, placements over alpha and omega",
           track_mm=180.0, length_mm=180.0, imu_lever_mm=(0.0, 0.0, 20.0), hold_s=4.0, carry_s=2.5)
 def _thesis_rig(name, p, seed, duration_s):
-    poses = [(90, 0), (90, 45), (90, 90), (0, 90), (45, 135), (90, 180), (-45, 225), (90, 270), (0, 315), (30, 30)]
+    poses = ((90, 0), (90, 45), (90, 90), (0, 90), (45, 135), (90, 180), (-45, 225), (90, 270), (0, 315), (30, 30))
     s, duration_s, meta = _static_like(name, p, seed, duration_s, poses, 40.0)
     return _finish(name, p, seed, s, duration_s, encoder=_axial_encoder(p), meta=meta)
 
@@ -512,7 +513,7 @@ def _thesis_rig(name, p, seed, duration_s):
 @scenario("top-bottom", "placements and slides near 12:00 and 6:00, where the heading is barely observable",
           hold_s=4.0, carry_s=2.5)
 def _top_bottom(name, p, seed, duration_s):
-    poses = [(0, 2), (20, 358), (-30, 0), (0, 180), (45, 178), (-10, 183)]
+    poses = ((0, 2), (20, 358), (-30, 0), (0, 180), (45, 178), (-10, 183))
     s, duration_s, meta = _static_like(name, p, seed, duration_s, poses, 30.0)
     if duration_s - s.t > 7.0:
         t0 = s.t
@@ -628,8 +629,8 @@ def _crawler_raster(name, p, seed, duration_s):
 
 
 #: Orientations of the calibration scenario (R_PB), as (roll, pitch) about body x, y in degrees.
-CALIBRATION_ATTITUDES = [(0, 0), (180, 0), (90, 0), (-90, 0), (0, 90), (0, -90),
-                         (45, 0), (-45, 0), (0, 45), (0, -45), (45, 45), (-135, 30)]
+CALIBRATION_ATTITUDES = ((0, 0), (180, 0), (90, 0), (-90, 0), (0, 90), (0, -90),
+                         (45, 0), (-45, 0), (0, 45), (0, -45), (45, 45), (-135, 30))
 
 
 @scenario("calibration", "an uncalibrated unit held still off the pipe in 12 orientations, ~2 s each, carried between (for cpe calibrate)",
