@@ -139,12 +139,16 @@ class Estimator:
         self._track: int | None = None
         self._health = {i: _SensorHealth() for i in self.sensor_ids}
         self._gyro_bias = np.zeros(3)
-        self._bias_learnt_s = 0.0
+        self._gyro_bias_var = (self.p["gyro_bias_std_dps"] * DEG) ** 2  # per axis, rad^2/s^2
+        self._jitter = 0.0  # recent per-axis variance of bin-to-bin accel changes, (m/s^2)^2
+        self._z_prev: dict[int, np.ndarray] = {}
+        self._mag_ema = 0.0  # |f| - g smoothed over 0.1 s, m/s^2
         self._still = _Still()
         self._still_capture_pending = False
         self._gated_s = 0.0
         self._off_angle = 0.0
         self._quiet_s = 0.0
+        self._settle: deque = deque(maxlen=max(1, int(round(self.p["settle_s"] * self.rate_hz))))
         self._no_accel_s = 0.0
         self._last_pose: dict[str, Any] | None = None
         self._rates = {"s0": 0.0, "s1": 0.0, "pose": self.rate_hz}
@@ -299,6 +303,7 @@ class Estimator:
             prev = self._contact
             self._contact = value
             self._contact_t_s = t_s
+            self._settle.clear()
             if value == 0 and prev != 0 and self.mode == "on":
                 out.append(self._lift(t_s, "contact"))
         return out
@@ -342,6 +347,7 @@ class Estimator:
             self._no_accel_s += dt
 
         self._still_step(usable, b, k, w_body, mag_err, vib, t_s, w_raw)
+        self._jitter_step(usable, b, k)
 
         # ---- mode machine
         if self.mode == "on" and self._reacquire:
@@ -351,7 +357,13 @@ class Estimator:
         if self.mode in ("init", "off"):
             if self._carrier is not None and w_body is not None:
                 self._carrier.rotate(w_body, dt)
-            if self._can_place(quasi_static, w_body, t_s) and usable:
+            rate = math.inf if w_body is None else float(np.linalg.norm(w_body))
+            # calm enough to average for acquisition (a hand's tremor is allowed)
+            if usable and rate < 30 * DEG and mag_err < 0.15 * self.g and vib < 0.5:
+                self._settle.append({s: b.accel[k, s] for s in usable})
+            else:
+                self._settle.clear()
+            if self._can_place(t_s) and usable:
                 carried = None if self._carrier is None else self._carrier.r_pb
                 self._try_acquire(usable, b, k, t_s, events, carried=carried)
         elif self.mode == "on":
@@ -369,24 +381,36 @@ class Estimator:
     def _current_rotation_or_none(self) -> np.ndarray | None:
         return None if self._carrier is None else self._carrier.r_pb
 
-    def _can_place(self, quasi_static: bool, w_body, t_s: float) -> bool:
+    def _can_place(self, t_s: float) -> bool:
+        """Time to (re)acquire: the probe rests on the pipe and the settle window
+        (calm updates since the placement) is full enough."""
         if self._contact == 0:
             return False
-        rate = 0.0 if w_body is None else float(np.linalg.norm(w_body))
-        calm = quasi_static and rate < 20 * DEG
-        if self._contact == 1 and t_s - self._contact_t_s < float(self.p["settle_s"]):
-            return False
-        if self.mode == "init":
-            return calm or (self._contact == 1 and t_s - self._contact_t_s > 0.5)
-        # after a lift without a contact switch: wait until calm for settle_s
-        self._quiet_s = self._quiet_s + self.dt if calm else 0.0
-        return self._quiet_s >= float(self.p["settle_s"]) or (self._contact == 1 and calm)
+        full = self._settle.maxlen
+        if self._contact == 1:
+            since = t_s - self._contact_t_s
+            return (since >= float(self.p["settle_s"]) and len(self._settle) >= max(1, full // 2)) or (
+                since > 1.0 and len(self._settle) >= 1
+            )
+        return len(self._settle) >= full
 
     def _try_acquire(self, usable, b: Bins, k: int, t_s: float, events, carried) -> bool:
         if not usable:
             return False
         readings = {s: b.accel[k, s] for s in usable}
-        sigma = max(float(self.p["accel_noise_mps2"]), 1e-4)
+        # the reading's error now: noise, vibration, |f| - g, jitter
+        mag = max(abs(float(np.linalg.norm(b.accel[k, s])) - self.g) for s in usable)
+        vib = max(float(b.accel_var[k, s]) for s in usable)
+        sigma = math.sqrt(float(self.p["accel_noise_mps2"]) ** 2 + vib + mag**2 + 2.0 * self._jitter)
+        window = [r for r in self._settle if set(r) == set(usable)] if self.mode != "on" else []
+        if len(window) >= 2:
+            # average the calm updates since placement: tremor and noise average out;
+            # neighbouring updates are correlated (tremor ~10 Hz), so count 1 in 5
+            stack = {s: np.stack([r[s] for r in window]) for s in usable}
+            readings = {s: v.mean(axis=0) for s, v in stack.items()}
+            spread = max(float(v.var(axis=0).mean()) for v in stack.values())
+            n_eff = max(1.0, len(window) / 5.0)
+            sigma = math.sqrt((float(self.p["accel_noise_mps2"]) ** 2 + spread) / n_eff)
         try:
             omega, alpha, cov, _ = self.acquirer.acquire(readings, sigma, carried)
         except (EstimationError, GeometryError) as exc:
@@ -414,6 +438,7 @@ class Estimator:
         self._carrier = OrientationCarrier(body_rotation(self.filter.x[1], self.filter.x[0], self.probe, self.pipe))
         self.mode = "off"
         self._quiet_s = 0.0
+        self._settle.clear()
         self.stats["lifts"] += 1
         return make_event(t_s, "lifted", reason=reason)
 
@@ -422,8 +447,8 @@ class Estimator:
         p = self.p
         dt = self.dt
         rate = 0.0 if w_body is None else float(np.linalg.norm(w_body))
-        bias_std = (p["gyro_bias_std_dps"] if self._bias_learnt_s < 1.0 else 0.1 * p["gyro_bias_std_dps"]) * DEG
-        rate_std = math.sqrt((p["gyro_noise_dps"] * DEG) ** 2 + bias_std**2 + (0.01 * rate) ** 2)
+        # gyro-derived rate: noise, what is left of the bias, scale/cross-axis (1 %)
+        rate_std = math.sqrt((p["gyro_noise_dps"] * DEG) ** 2 + self._gyro_bias_var + (0.01 * rate) ** 2)
         try:
             off = f.predict(dt, w_body, rate_std)
         except GeometryError:
@@ -446,10 +471,17 @@ class Estimator:
         r_var = np.empty(z.size)
         base = float(p["accel_noise_mps2"]) ** 2
         k_motion = float(p["motion_noise_mps2_per_radps"])
+        # |f| - g smoothed over 0.1 s: sustained accelerations (a push) inflate R,
+        # tremor does not (a per-update |f| - g would weight the updates by the
+        # sign of the tremor and bias the angle)
+        mag = abs(self._mag_ema)
         for j, s in enumerate(usable):
-            mag = abs(float(np.linalg.norm(b.accel[k, s])) - self.g)
             n = max(int(b.n_accel[k, s]), 1)
-            r_var[3 * j : 3 * j + 3] = base + float(b.accel_var[k, s]) / n + mag**2 + (k_motion * rate) ** 2
+            # noise of the mean + vibration within the update + unmodelled acceleration
+            # (|f| - g, recent bin-to-bin jitter: tremor) + rotation (lever arm, hand motion)
+            r_var[3 * j : 3 * j + 3] = (
+                base + float(b.accel_var[k, s]) / n + mag**2 + 2.0 * self._jitter + (k_motion * rate) ** 2
+            )
         self.stats["updates"] += 1
         try:
             res = f.update(z, usable, r_var)
@@ -527,12 +559,37 @@ class Estimator:
         for s in usable:
             st.sums[s] = st.sums.get(s, 0.0) + b.accel[k, s]
             st.counts[s] = st.counts.get(s, 0) + 1
-        # gyro bias: the probe is still, the gyro should read zero
+        # gyro bias: the probe is still, so the gyro should read zero.  A scalar
+        # Kalman filter per axis: bias random walk (bias_walk per sqrt(s)),
+        # each still update measures it with the gyro noise of one update.
         if w_raw is not None and st.time_s >= 0.3:
-            tau = 2.0 if self._bias_learnt_s < 2.0 else 10.0
-            self._gyro_bias += (w_raw - self._gyro_bias) * (self.dt / tau)
-            self._bias_learnt_s += self.dt
+            r = (self.p["gyro_noise_dps"] * DEG) ** 2
+            # prior: P = P + q dt ; gain K = P / (P + r) ; b = b + K (w - b) ; P = (1 - K) P
+            pv = self._gyro_bias_var + (0.002 * DEG) ** 2 * self.dt
+            gain = pv / (pv + r)
+            self._gyro_bias = self._gyro_bias + gain * (w_raw - self._gyro_bias)
+            self._gyro_bias_var = (1.0 - gain) * pv
             self.stats["gyro_bias_dps"] = [round(math.degrees(v), 4) for v in self._gyro_bias]
+
+    def _jitter_step(self, usable, b: Bins, k: int) -> None:
+        """EMA (0.2 s) of the per-axis variance of bin-to-bin reading changes:
+        tremor and vibration slower than one update that the within-update
+        variance does not see."""
+        if usable:
+            m = float(np.mean([np.linalg.norm(b.accel[k, s]) for s in usable])) - self.g
+            self._mag_ema += min(1.0, self.dt / 0.1) * (m - self._mag_ema)
+        d2 = []
+        for s in usable:
+            prev = self._z_prev.get(s)
+            if prev is not None:
+                d2.append(float(np.sum((b.accel[k, s] - prev) ** 2)) / 6.0)
+            self._z_prev[s] = b.accel[k, s]
+        for s in list(self._z_prev):
+            if s not in usable:
+                del self._z_prev[s]
+        if d2:
+            a = min(1.0, self.dt / 0.2)
+            self._jitter += a * (max(d2) - self._jitter)
 
     def _is_still(self) -> bool:
         return self._still.time_s >= 0.2
