@@ -172,9 +172,19 @@ def _feasible_alpha(probe: Probe, pipe: Pipe) -> np.ndarray:
     grid = np.linspace(-np.pi, np.pi, 720, endpoint=False)
     _, _, valid = reading_and_jacobian(grid, 0.0, probe, pipe)
     if not np.any(valid):
-        contacts(grid, 0.0, probe, pipe)  # raises GeometryError naming the reason
-        raise GeometryError("the probe cannot rest on three contacts on this pipe at any heading")
+        _no_heading(grid, probe, pipe)
     return grid[valid]
+
+
+def _no_heading(grid: np.ndarray, probe: Probe, pipe: Pipe) -> None:
+    """Raise GeometryError: the probe cannot rest at any heading (with the forward model's reason)."""
+    reason = "the forward model has no solution"
+    try:
+        contacts(grid, 0.0, probe, pipe)
+    except GeometryError as exc:
+        reason = str(exc).split(" at alpha")[0]
+        raise GeometryError(f"the probe cannot rest on three contacts at any heading: {reason}") from exc
+    raise GeometryError(f"the probe cannot rest on three contacts at any heading: {reason}")
 
 
 def _gauss_newton(
@@ -373,8 +383,7 @@ def _root_starts(
     # on a level pipe with unit gravity at the top, f_B = (q, 0, p)
     unit, _, valid = reading_and_jacobian(grid, 0.0, probe, level, 1.0)
     if not np.any(valid):
-        contacts(grid, 0.0, probe, pipe)  # raises GeometryError naming the reason
-        raise GeometryError("the probe cannot rest on three contacts on this pipe at any heading")
+        _no_heading(grid, probe, pipe)
     q, p = unit[:, 0], unit[:, 2]
     ca, sa = np.cos(grid), np.sin(grid)
     m0 = np.stack([p * ca, -sa, -q * ca])  # (3, G): h + |b| sin i = b @ m0
