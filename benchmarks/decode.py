@@ -7,6 +7,7 @@ Run: ``python benchmarks/decode.py [--packets N]``.  Prints a table; the goal is
 from __future__ import annotations
 
 import argparse
+import gc
 import time
 
 import numpy as np
@@ -26,7 +27,7 @@ def _stream(n: int, seed: int = 0) -> bytes:
     return head + imu + b"".join(encode_encoder(0, i, 0, i) for i in range(n // 20))
 
 
-def _measure(decoder_feed, data: bytes, chunk: int, repeat: int) -> tuple[float, int]:
+def _measure(data: bytes, chunk: int, repeat: int) -> tuple[float, int]:
     best = float("inf")
     count = 0
     for _ in range(repeat):
@@ -50,10 +51,18 @@ def main() -> None:
     data = _stream(args.packets)
     print(f"stream: {len(data)} bytes; best of {args.repeat}")
     print(f"{'chunk size':>12} {'packets':>9} {'seconds':>9} {'packets/s':>12} {'MB/s':>7}")
-    for chunk in (64, 4096, 65536, len(data)):
-        secs, n = _measure(Decoder.feed, data, chunk, args.repeat)
-        label = "all" if chunk == len(data) else str(chunk)
+    rows = [(64, False), (4096, False), (65536, False), (len(data), False), (len(data), True)]
+    for chunk, no_gc in rows:
+        if no_gc:
+            gc.disable()  # shows what the cyclic GC costs when 100k records stay alive
+        try:
+            secs, n = _measure(data, chunk, args.repeat)
+        finally:
+            gc.enable()
+        label = ("all, no gc" if no_gc else "all") if chunk == len(data) else str(chunk)
         print(f"{label:>12} {n:>9} {secs:>9.3f} {n / secs:>12,.0f} {len(data) / secs / 1e6:>7.1f}")
+    print("(one core; 'chunk size' bytes per Decoder.feed call, records dropped after each call;")
+    print(" 'all' keeps every record of the 3.7 MB stream alive, which makes the cyclic GC work)")
 
 
 if __name__ == "__main__":

@@ -146,8 +146,8 @@ MAX_FRAME_BYTES = 512
 
 _HEADER = struct.Struct("<BBHI")
 _CRC = struct.Struct("<I")
-# IMU: header + sensor, flags, 3 accel, 3 gyro, temp, sensortime lo16, hi8, 3 reserved
-_IMU = struct.Struct("<BBHIBB3h3hhHB3x")
+# IMU: header + sensor, flags, 3 accel, 3 gyro, temp, sensortime lo16, hi8, 3 reserved, CRC
+_IMU = struct.Struct("<BBHIBB3h3hhHB3xI")
 _IMU_PAYLOAD = struct.Struct("<BB3h3hhHB3x")
 _ENCODER = struct.Struct("<BxI")
 _ENCODER_S = struct.Struct("<Bxi")
@@ -460,10 +460,11 @@ def encode_imu_batch(seq, t_us, sensor, flags, accel_raw, gyro_raw, temp_raw=0, 
     st = np.broadcast_to(np.asarray(sensortime, dtype=np.int64), (n,)) & 0xFFFFFF
     rec["st_lo"] = st & 0xFFFF
     rec["st_hi"] = st >> 16
-    body = rec.view(np.uint8).reshape(n, _IMU.size)
-    rows = np.empty((n, _IMU.size + 4), dtype=np.uint8)
-    rows[:, : _IMU.size] = body
-    rows[:, _IMU.size :] = _crc32_rows(body).astype("<u4").view(np.uint8).reshape(n, 4)
+    size = _IMU.size - 4  # without CRC
+    body = rec.view(np.uint8).reshape(n, size)
+    rows = np.empty((n, _IMU.size), dtype=np.uint8)
+    rows[:, :size] = body
+    rows[:, size:] = _crc32_rows(body).astype("<u4").view(np.uint8).reshape(n, 4)
     return _cobs_encode_rows(rows).tobytes()
 
 
@@ -588,20 +589,31 @@ class Decoder:
             if size < 12:
                 self._drop("framing_errors", n)
                 continue
-            if crc32(memoryview(buf)[1 : size - 3]) != crc_at(buf, size - 3)[0]:
-                self._drop("crc_errors", n)
-                continue
-            version, type_, seq, t_us = header_at(buf, 1)
-            if version != VERSION:
-                self._drop("bad_version", n)
-                continue
-            plen = lengths.get(type_)
-            if plen is None:
-                self._drop("unknown_type", n)
-                continue
-            if plen != size - 12:
-                self._drop("bad_length", n)
-                continue
+            imu = None
+            if size == 34 and buf[2] == 1:  # IMU-sized: one unpack, CRC still checked first
+                imu = imu_at(buf, 1)
+                if crc32(buf[1:31]) != imu[15]:
+                    self._drop("crc_errors", n)
+                    continue
+                version, type_, seq, t_us = imu[0], 1, imu[2], imu[3]
+                if version != VERSION:
+                    self._drop("bad_version", n)
+                    continue
+            else:
+                if crc32(buf[1 : size - 3]) != crc_at(buf, size - 3)[0]:
+                    self._drop("crc_errors", n)
+                    continue
+                version, type_, seq, t_us = header_at(buf, 1)
+                if version != VERSION:
+                    self._drop("bad_version", n)
+                    continue
+                plen = lengths.get(type_)
+                if plen is None:
+                    self._drop("unknown_type", n)
+                    continue
+                if plen != size - 12:
+                    self._drop("bad_length", n)
+                    continue
             ok += 1
             if seq_raw is None:  # first packet: raw values are the start
                 seq_u, t_u = seq, t_us
@@ -615,8 +627,8 @@ class Decoder:
                 seq_u += step
                 t_u += ((t_us - t_raw + 0x80000000) & 0xFFFFFFFF) - 0x80000000
             seq_raw, t_raw = seq, t_us
-            if type_ == 1:  # TYPE_IMU
-                _v, _t, _s, _ti, sensor, flags, ax, ay, az, gx, gy, gz, temp, st_lo, st_hi = imu_at(buf, 1)
+            if imu is not None:
+                _v, _t, _s, _ti, sensor, flags, ax, ay, az, gx, gy, gz, temp, st_lo, st_hi, _crc = imu
                 append(
                     ImuSample(
                         seq_u, t_u, sensor, flags, (ax, ay, az), (gx, gy, gz), temp, st_lo | (st_hi << 16),
