@@ -384,12 +384,30 @@ def _axial_tracks(name, p, seed, duration_s):
         x_end = x1
     total = duration_s or (s.t + 0.5)
     gap_x = length_m * 1e3 if drift[under + 1] - drift[under] > 0 else 0.0
+    # The gap between the under-lapped pair along the axis: width(x) = r (omega_k+1 - omega_k)(x) - half widths.
+    xs = np.linspace(0.0, length_m, 401)
+    k0, k1 = under, under + 1
+    width = r_mm * np.radians(c[k1] - c[k0] + (drift[k1] - drift[k0]) * xs) - half_w[k0] - half_w[k1]
+    inside = width > 0
+    gap_region = None
+    if inside.any():
+        upper_k0 = c[k0] + drift[k0] * xs + np.degrees(half_w[k0] / r_mm)
+        lower_k1 = c[k1] + drift[k1] * xs - np.degrees(half_w[k1] / r_mm)
+        gap_region = {
+            "axial_min_mm": float(xs[inside].min() * 1e3),
+            "axial_max_mm": float(xs[inside].max() * 1e3),
+            "omega_min_deg": float(upper_k0[inside].min() % 360.0),
+            "omega_max_deg": float(lower_k1[inside].max() % 360.0),
+            "width_max_mm": float(width.max()),
+            "area_mm2": float(np.trapezoid(np.where(inside, width, 0.0), xs * 1e3)),
+        }
     meta = {
         "tracks": tracks,
         "footprint_width_mm": w_mm,
         "underlapped_pair": [under, under + 1],
         "gap_mm": float(p["gap_mm"]),
         "gap_at_axial_mm": gap_x,
+        "gap": gap_region,
         "drift_deg_per_m": [float(d) for d in drift],
         "overlap_mm": float(p["overlap_mm"]),
     }

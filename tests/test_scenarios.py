@@ -4,6 +4,7 @@ itself; the truth the coverage and estimation tests rely on is right."""
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ import pytest
 import sim
 from cpe_service.config import config_from_dict
 from cpe_service.errors import ConfigurationError
-from drivers.protocol import Decoder, EncoderCount, ImuSample, Status
+from drivers.protocol import Decoder, DeviceInfo, EncoderCount, Event, ImuSample, Status
 from sim.scenarios import build
 
 
@@ -92,6 +93,11 @@ def test_axial_tracks_truth_layout(results):
     under = [i for i, o in enumerate(measured) if o < 0]
     assert under == [meta["underlapped_pair"][0]]
     assert -measured[under[0]] == pytest.approx(meta["gap_mm"], abs=1.0)
+    gap = meta["gap"]
+    assert gap["width_max_mm"] == pytest.approx(meta["gap_mm"], abs=1e-6)
+    assert 0.0 <= gap["axial_min_mm"] < gap["axial_max_mm"] <= 400.0
+    assert 0 < (gap["omega_max_deg"] - gap["omega_min_deg"]) % 360.0 < 5.0
+    assert 0 < gap["area_mm2"] <= gap["width_max_mm"] * (gap["axial_max_mm"] - gap["axial_min_mm"]) + 1e-6
     for tr in tracks:
         w = _track_omega(res, tr, np.array([0.0, 400.0]))
         drift = math.degrees(w[1] - w[0]) / 0.4
@@ -182,3 +188,37 @@ def test_ovality_and_axis_error_parameters():
     axis = sim.simulate("static", seed=0, duration_s=2.0, accel_axis_error=0.01)
     a = axis.sensor_errors[0]["accel_matrix"]
     assert np.abs(a - np.eye(3)).max() > 0.002
+
+
+SAMPLE = Path("/work/shared/vectors/sample_capture/capture.bin")
+
+
+@pytest.mark.skipif(not SAMPLE.exists(), reason="reference sample capture not available")
+def test_stream_structure_mirrors_the_reference_sample(results):
+    """Same packet cadence as the independent simulation in vectors/sample_capture."""
+
+    def cadence(capture: bytes) -> dict:
+        dec = Decoder()
+        recs = dec.feed(capture)
+        t0 = recs[0].t_us
+
+        def times(kind, **eq):
+            return np.array([(r.t_us - t0) / 1e6 for r in recs if isinstance(r, kind)
+                             and all(getattr(r, k) == v for k, v in eq.items())])
+
+        info = dec.device_info
+        return {
+            "first": type(recs[0]).__name__,
+            "info_dt": np.round(np.diff(times(DeviceInfo)), 3).tolist()[:2],
+            "status_dt": float(np.median(np.diff(times(Status)))),
+            "encoder_max_dt": round(float(np.diff(times(EncoderCount)).max()), 3),
+            "imu_hz": [round(1.0 / float(np.median(np.diff(times(ImuSample, sensor=k))))) for k in (0, 1)],
+            "ranges": (info.accel_range, info.gyro_range, info.odr_mhz, info.encoder_ticks_per_m),
+            "events": sorted({(r.code, r.value) for r in recs if isinstance(r, Event)} & {(4, 1), (2, 1), (3, 1)}),
+        }
+
+    ours = cadence(results["axial-tracks"].capture)
+    ref = cadence(SAMPLE.read_bytes())
+    assert ours.pop("encoder_max_dt") <= 0.1 + 1e-6  # PROTOCOL.md: at least every 100 ms
+    ref.pop("encoder_max_dt")  # (the sample once waits 0.4 s)
+    assert ours == ref
