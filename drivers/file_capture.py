@@ -66,7 +66,10 @@ class FileDevice(Device):
         speed: float | str | None = None,
         loop: bool | None = None,
         chunk_size: int = 65536,
+        baudrate: int | None = None,
     ) -> None:
+        """``baudrate`` is ignored (accepted so callers can pass serial
+        options to any URL)."""
         super().__init__(url)
         path, q_speed, q_loop = parse_file_url(url)
         try:

@@ -122,7 +122,10 @@ class I2cDevice(Device):
         bus: Any = None,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
+        baudrate: int | None = None,
     ) -> None:
+        """``baudrate`` is ignored (accepted so callers can pass serial
+        options to any URL)."""
         super().__init__(url)
         cfg = parse_i2c_url(url)
         self._clock = clock
