@@ -359,3 +359,26 @@ def test_corrupted_sample_capture_exact_counters():
     }
     assert len(recs) == 7012 == len(frames) - 30
     assert skipped == 930
+
+
+@settings(deadline=None, max_examples=200)
+@given(
+    st.integers(0, 65535), st.integers(0, 2**32 - 1), st.integers(0, 1), st.integers(0, 15),
+    st.lists(st.integers(-32768, 32767), min_size=7, max_size=7), st.integers(0, 2**24 - 1),
+    st.sampled_from(sorted(P.ACCEL_RANGE_LSB_PER_G)), st.sampled_from(sorted(P.GYRO_RANGE_LSB_PER_DPS)),
+    st.text(alphabet=st.characters(min_codepoint=33, max_codepoint=126), max_size=16),
+)
+def test_imu_round_trip_in_physical_units(seq, t_us, sensor, flags, raw, stime, arange, grange, serial):
+    data = P.encode_device_info(seq, t_us, serial=serial, accel_range=arange, gyro_range=grange) + P.encode_imu(
+        seq + 1, t_us + 5, sensor, flags, raw[:3], raw[3:6], raw[6], stime)
+    info, imu = P.Decoder().feed(data)
+    assert info.serial == serial and (info.seq, info.t_us) == (seq, t_us)
+    assert (imu.seq, imu.t_us) == (seq + 1, t_us + 5)  # unwrapped past the wraps
+    assert (imu.sensor, imu.flags, list(imu.accel_raw + imu.gyro_raw), imu.temp_raw, imu.sensortime) == (
+        sensor, flags, raw[:6], raw[6], stime)
+    lsb_g, lsb_dps = P.ACCEL_RANGE_LSB_PER_G[arange], P.GYRO_RANGE_LSB_PER_DPS[grange]
+    assert imu.accel == pytest.approx([v / lsb_g * P.G for v in raw[:3]], rel=1e-12, abs=1e-12)
+    assert imu.gyro == pytest.approx([math.radians(v / lsb_dps) for v in raw[3:6]], rel=1e-12, abs=1e-12)
+    assert imu.temp_c == 23.0 + raw[6] / 512.0
+    assert P.decode_packet(data[len(P.encode_device_info(0, 0, serial=serial, accel_range=arange,
+                                                          gyro_range=grange)):])[0] == P.TYPE_IMU

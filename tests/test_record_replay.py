@@ -119,3 +119,43 @@ def test_record_a_file_device_until_its_end(tmp_path):
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
     assert out.read_bytes() == SAMPLE.read_bytes() and "end of input" in done.stderr
+
+
+@pytest.mark.slow
+def test_reader_survives_replay_restart_at_the_same_link(tmp_path):
+    """Unplug/re-plug as a user would see it: the pty behind a --link path
+    goes away (replay ends) and comes back (a new replay); the reconnecting
+    reader reports the outage once and reads the new stream."""
+    from drivers.reconnect import ReconnectingReader
+
+    capture = tmp_path / "short.bin"
+    data = SAMPLE.read_bytes()[:20_000]
+    capture.write_bytes(data)
+    link = str(tmp_path / "ttyCPE")
+    states = []
+    procs = []
+    reader = None
+    try:
+        for round_ in range(2):
+            proc = subprocess.Popen(CPE + ["replay", str(capture), "--speed", "max", "--link", link, "--linger", "0.3"],
+                                    stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            procs.append(proc)
+            proc.stdout.readline()
+            if reader is None:
+                reader = ReconnectingReader.for_serial(link, on_state=lambda s, d: states.append(s),
+                                                       list_ports=lambda: [], backoff_initial_s=0.05, backoff_max_s=0.2)
+            got = b""
+            end = time.monotonic() + 15
+            while len(got) < len(data) and time.monotonic() < end:
+                got += reader.read(0.1)
+            assert got == data, f"round {round_}"
+            assert proc.wait(10) == 0
+            end = time.monotonic() + 5
+            while reader.connected and time.monotonic() < end:
+                reader.read(0.1)
+        assert states == ["device_lost", "device_back", "device_lost"]
+    finally:
+        if reader is not None:
+            reader.close()
+        for proc in procs:
+            _kill(proc)
