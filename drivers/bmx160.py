@@ -97,6 +97,9 @@ SOFT_RESET_S = 0.015
 ACC_STARTUP_S = 0.0038
 GYR_STARTUP_S = 0.081
 FOC_TIMEOUT_S = 1.0
+#: wait after every register write: in suspend mode the chip needs 450 us
+#: between writes (datasheet, "register access in suspend mode")
+WRITE_DELAY_S = 0.00045
 
 
 class SMBusLike(Protocol):
@@ -190,6 +193,7 @@ class BMX160:
             self.bus.write_byte_data(self.address, reg, value & 0xFF)
         except OSError as exc:
             raise self._io_error(f"write of 0x{value:02x} to register 0x{reg:02x}", exc) from exc
+        self._sleep(WRITE_DELAY_S)
 
     def read_block(self, reg: int, length: int) -> list[int]:
         try:

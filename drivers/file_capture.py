@@ -21,7 +21,6 @@ capture cannot answer.
 from __future__ import annotations
 
 import time
-from typing import Any
 from urllib.parse import parse_qs
 
 from cpe_service.errors import DeviceError
