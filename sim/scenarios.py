@@ -310,7 +310,7 @@ STATIC_POSES = ((0, 120), (0, 45), (0, 300), (45, 90), (-45, 200), (90, 30), (0,
 @scenario("static", "placements held still 4 s each at various (alpha, omega), carried between (thesis ch. 5)",
           hold_s=4.0, carry_s=2.5)
 def _static(name, p, seed, duration_s):
-    s, duration_s, meta = _static_like(name, p, seed, duration_s, STATIC_POSES, 30.0)
+    s, duration_s, meta = _static_like(p, duration_s, STATIC_POSES, 30.0)
     return _finish(name, p, seed, s, duration_s, encoder=_axial_encoder(p), meta=meta)
 
 
@@ -414,15 +414,17 @@ def _axial_tracks(name, p, seed, duration_s):
     return _finish(name, p, seed, s, total, encoder=_axial_encoder(p), meta=meta)
 
 
-def _static_like(name, p, seed, duration_s, poses, default_duration=30.0, meta_extra=None, encoder=True):
-    """Placements held still ``hold_s``, carried ``carry_s`` between (shared by static-like scenarios)."""
+def _static_like(p, duration_s, poses, default_duration=30.0, reserve_s=0.0):
+    """Placements held still ``hold_s``, carried ``carry_s`` between (shared by static-like
+    scenarios), leaving ``reserve_s`` at the end for a scan."""
     duration_s = duration_s or default_duration
     a0, w0 = poses[0]
     s = _start(Script(a0, w0))
     placements = [{"t_from_s": 0.0, "alpha_deg": float(a0), "omega_deg": float(w0) % 360.0}]
     s.hold(p["hold_s"])
     i = 1
-    while s.t + p["carry_s"] + 1.0 < duration_s:
+    tail = p["hold_s"] + reserve_s if reserve_s else 1.0  # what must fit after a carry
+    while s.t + p["carry_s"] + tail < duration_s + 1e-9:
         a, w = poses[i % len(poses)]
         w_now = math.degrees(s.value("omega"))
         w_to = w_now + ((w - w_now + 180.0) % 360.0 - 180.0)  # the short way round
@@ -431,9 +433,8 @@ def _static_like(name, p, seed, duration_s, poses, default_duration=30.0, meta_e
         placements.append({"t_from_s": s.t, "alpha_deg": float(a), "omega_deg": float(w) % 360.0})
         s.hold(p["hold_s"])
         i += 1
-    placements[-1]["t_to_s"] = duration_s
-    meta = {"placements": placements, **(meta_extra or {})}
-    return s, duration_s, meta
+    placements[-1]["t_to_s"] = min(s.t, duration_s) if reserve_s else duration_s
+    return s, duration_s, {"placements": placements}
 
 
 @scenario("circumferential", "sweeps around the pipe across 12:00 (omega 0/360) and back, heading +-90 deg",
@@ -512,19 +513,19 @@ def _turnaround(name, p, seed, duration_s):
 @scenario("inclined", "placements and a short axial scan on a pipe inclined 10 deg (configured)",
           incline_deg=10.0, hold_s=4.0, carry_s=2.5)
 def _inclined(name, p, seed, duration_s):
-    s, duration_s, meta = _static_like(name, p, seed, duration_s, ((0, 60), (0, 200), (90, 120), (-60, 300)), 22.0)
-    t0 = s.t
-    if duration_s - s.t > 7.0:
+    s, duration_s, meta = _static_like(p, duration_s, ((0, 60), (0, 200), (90, 120), (-60, 300)), 28.0, reserve_s=6.0)
+    if duration_s - s.t >= 5.5:
+        t0 = s.t
         s.move(5.0, axial_mm=300.0)
         meta["scan"] = {"t_from_s": t0, "t_to_s": s.t}
-    return _finish(name, p, seed, s, max(duration_s, s.t + 0.5), encoder=_axial_encoder(p), meta=meta)
+    return _finish(name, p, seed, s, duration_s, encoder=_axial_encoder(p), meta=meta)
 
 
 @scenario("thesis-rig", "the thesis's test rig: b = l = 180 mm on a 507 mm OD pipe, placements over alpha and omega",
           track_mm=180.0, length_mm=180.0, imu_lever_mm=(0.0, 0.0, 20.0), hold_s=4.0, carry_s=2.5)
 def _thesis_rig(name, p, seed, duration_s):
     poses = ((90, 0), (90, 45), (90, 90), (0, 90), (45, 135), (90, 180), (-45, 225), (90, 270), (0, 315), (30, 30))
-    s, duration_s, meta = _static_like(name, p, seed, duration_s, poses, 40.0)
+    s, duration_s, meta = _static_like(p, duration_s, poses, 40.0)
     return _finish(name, p, seed, s, duration_s, encoder=_axial_encoder(p), meta=meta)
 
 
@@ -532,12 +533,12 @@ def _thesis_rig(name, p, seed, duration_s):
           hold_s=4.0, carry_s=2.5)
 def _top_bottom(name, p, seed, duration_s):
     poses = ((0, 2), (20, 358), (-30, 0), (0, 180), (45, 178), (-10, 183))
-    s, duration_s, meta = _static_like(name, p, seed, duration_s, poses, 30.0)
-    if duration_s - s.t > 7.0:
+    s, duration_s, meta = _static_like(p, duration_s, poses, 30.0, reserve_s=6.0)
+    if duration_s - s.t >= 5.5:
         t0 = s.t
         s.move(5.0, axial_mm=250.0, omega_deg=math.degrees(s.value("omega")) + 4.0)
         meta["scan"] = {"t_from_s": t0, "t_to_s": s.t}
-    return _finish(name, p, seed, s, max(duration_s, s.t + 0.5), encoder=_axial_encoder(p), meta=meta)
+    return _finish(name, p, seed, s, duration_s, encoder=_axial_encoder(p), meta=meta)
 
 
 def _scan_script(duration_s: float, omega_deg: float = 100.0, length_mm: float = 400.0, scan_s: float = 6.0) -> Script:

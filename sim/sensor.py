@@ -29,19 +29,15 @@ from typing import Any
 import numpy as np
 
 from cpe_service.geometry import STANDARD_GRAVITY, rot_x, rot_y, rot_z
+from drivers import protocol as proto
 
-#: BMX160 ACC_RANGE code -> LSB per g (PROTOCOL.md).
-ACCEL_LSB_PER_G = {0x03: 16384.0, 0x05: 8192.0, 0x08: 4096.0, 0x0C: 2048.0}
-#: BMX160 GYR_RANGE code -> LSB per deg/s.
-GYRO_LSB_PER_DPS = {0: 16.4, 1: 32.8, 2: 65.6, 3: 131.2, 4: 262.4}
+#: BMX160 ACC_RANGE code -> LSB per g, and GYR_RANGE code -> LSB per deg/s (PROTOCOL.md).
+ACCEL_LSB_PER_G = proto.ACCEL_RANGE_LSB_PER_G
+GYRO_LSB_PER_DPS = proto.GYRO_RANGE_LSB_PER_DPS
 #: SENSORTIME resolution (s per LSB).
-SENSORTIME_S = 39.0625e-6
+SENSORTIME_S = proto.SENSORTIME_US_PER_LSB * 1e-6
 #: Temperature register: 0 = 23 degC, 1/512 K per LSB.
 TEMP_REF_C = 23.0
-
-FLAG_ACCEL_VALID = 1
-FLAG_GYRO_VALID = 2
-FLAG_ACCEL_SATURATED = 4
 
 
 @dataclass(frozen=True)
@@ -252,7 +248,7 @@ def readings(
     gyr_raw = np.clip(np.rint(gyr * spec.gyro_lsb_per_dps), -32768, 32767).astype(np.int16)
     temp_raw = np.clip(np.rint((temp - TEMP_REF_C) * 512.0), -32768, 32767).astype(np.int16)
     sat = np.any((acc_raw == 32767) | (acc_raw == -32768), axis=1)
-    flags = (FLAG_ACCEL_VALID | FLAG_GYRO_VALID) + np.where(sat, FLAG_ACCEL_SATURATED, 0)
+    flags = (proto.FLAG_ACCEL_VALID | proto.FLAG_GYRO_VALID) + np.where(sat, proto.FLAG_ACCEL_SATURATED, 0)
     return acc_raw, gyr_raw, temp_raw, flags.astype(np.uint8)
 
 
