@@ -38,8 +38,10 @@ class SimResult:
             ``axial_mm`` X of M, ``arc_mm`` = r_outer * omega, ``on_pipe`` bool).
         config: TOML tree (probe, pipe, device, sensors) describing the probe.
         sensor_errors: per sensor (0, 1): ``accel_matrix`` A, ``accel_bias_mps2``
-            b (at the run's mean temperature), ``gyro_bias_dps``, ``gyro_matrix``,
-            ``mount_true`` (R_BS used), with ``accel = A @ f_S + b + noise``.
+            b (m/s^2, at the run's mean temperature), ``gyro_matrix`` G,
+            ``gyro_bias_dps``, ``mount_true`` (the R_BS used), temperature
+            coefficients; before quantization ``accel = A @ f_S + b + noise`` and
+            ``gyro_dps = G @ w_S + b_g + noise`` with ``f_S = f_B @ mount_true``.
         meta: scenario facts (track layout, placements, fault windows, ...).
     """
 

@@ -631,6 +631,8 @@ def _crawler_raster(name, p, seed, duration_s):
     passes = []
     heading = 0.0
     for k in range(n_steps + 1):
+        if k > 0:
+            s.event(proto.EVENT_INDEX, 1)  # next pass: a new track
         t0 = s.t
         _drive(s, r_mm, p["pass_mm"], p["speed_mm_s"])
         passes.append({"t_from_s": t0, "t_to_s": s.t, "omega_deg": math.degrees(s.value("omega")) % 360.0})

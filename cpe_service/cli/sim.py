@@ -101,6 +101,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigurationError("name a scenario (cpe sim SCENARIO ...); `cpe sim --list` shows them")
     params = _params(args.params)
     if args.pty:
+        if args.output or args.truth or args.config_out or args.meta:
+            raise ConfigurationError("--pty serves the stream live; to write files run without --pty")
         return _serve_pty(args, params)
     if not (args.output or args.truth or args.config_out or args.meta):
         raise ConfigurationError("say what to write: -o CAPTURE, --truth CSV, --config-out TOML and/or --meta JSON (or --pty)")
