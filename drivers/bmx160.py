@@ -20,8 +20,10 @@ normal/suspend/low-power, 0x15/0x14/0x17 gyro normal/suspend/fast start-up,
 One burst read of 16 bytes from 0x0C returns gyro, accel, SENSORTIME and
 STATUS together (a consistent sample and its time).  The magnetometer (behind
 the BMX160's indirect mag interface) is not used by CPE; its interface can be
-powered but is not configured.  FIFO header mode is not implemented (the
-burst read at the output data rate is what the firmware does too).
+powered but is not configured.  The FIFO can be used in header mode
+(:meth:`BMX160.enable_fifo`, :meth:`BMX160.read_fifo`: regular frames 0x84
+accel, 0x88 gyro, 0x8C both; control frames 0x40 skip, 0x44 sensortime,
+0x48 input config; 0x80 = empty); the i2c:// transport uses the burst read.
 
 Scale: accel LSB/g and gyro LSB/(deg/s) from :mod:`drivers.protocol`'s
 tables.  Errors are :class:`~cpe_service.errors.DeviceError` saying which
@@ -41,7 +43,7 @@ from cpe_service.errors import DeviceError
 from .protocol import ACCEL_RANGE_LSB_PER_G, GYRO_RANGE_LSB_PER_DPS
 
 __all__ = [
-    "BMX160", "ImuReading", "SMBusLike", "CHIP_ID_BMX160", "ADDRESSES",
+    "BMX160", "ImuReading", "FifoRead", "SMBusLike", "CHIP_ID_BMX160", "ADDRESSES",
     "accel_odr_code", "gyro_odr_code", "odr_from_code",
 ]
 
@@ -57,6 +59,7 @@ REG_STATUS = 0x1B
 REG_TEMPERATURE = 0x20
 REG_FIFO_LENGTH = 0x22
 REG_FIFO_DATA = 0x24
+REG_FIFO_CONFIG_1 = 0x47  # bit7 gyr_en, bit6 acc_en, bit5 mag_en, bit4 header_en, bit1 time_en
 REG_ACC_CONF = 0x40
 REG_ACC_RANGE = 0x41
 REG_GYR_CONF = 0x42
@@ -153,6 +156,23 @@ class ImuReading:
     gyro_ready: bool
 
 
+@dataclass(slots=True)
+class FifoRead:
+    """What one :meth:`BMX160.read_fifo` returned: the samples in order
+    (``sensortime`` of each is back-computed from the sensortime frame at
+    one output data period per frame, or -1 without one), the sensortime
+    frame's value (or None) and the frames the chip dropped on overflow
+    (from skip frames)."""
+
+    frames: list[ImuReading]
+    sensortime: int | None
+    skipped_frames: int
+
+
+FIFO_CAPACITY = 1024
+_FIFO_CHUNK = 32  # SMBus block limit
+
+
 class BMX160:
     """One BMX160 at ``address`` on ``bus`` (SMBus-like); ``bus_name`` only
     names it in messages.  ``sleep`` waits seconds (default
@@ -173,6 +193,7 @@ class BMX160:
         self.accel_range = 0x03
         self.gyro_range = 3
         self.odr_hz = 100.0
+        self._fifo_partial: list[int] = []  # bytes of a frame cut by the last FIFO read
 
     @property
     def name(self) -> str:
@@ -368,3 +389,76 @@ class BMX160:
             raw = b[3 + k] | (((b[6] >> (2 * k)) & 3) << 8)
             gyr.append((raw - 1024 if raw & 0x200 else raw) * GYRO_OFFSET_DPS_PER_LSB)
         return acc, tuple(gyr)  # type: ignore[return-value]
+
+    # -- FIFO (header mode) ----------------------------------------------------
+    def enable_fifo(self, accel: bool = True, gyro: bool = True, sensortime: bool = True) -> None:
+        """FIFO in header mode with the chosen sensors (and a sensortime frame
+        when read to empty), then flush it."""
+        value = (0x80 if gyro else 0) | (0x40 if accel else 0) | 0x10 | (0x02 if sensortime else 0)
+        self.write_register(REG_FIFO_CONFIG_1, value)
+        self.command(CMD_FIFO_FLUSH)
+        self._fifo_partial = []
+
+    def fifo_length(self) -> int:
+        """Bytes in the FIFO (FIFO_LENGTH, 11 bits)."""
+        b = self.read_block(REG_FIFO_LENGTH, 2)
+        return b[0] | ((b[1] & 0x07) << 8)
+
+    def read_fifo(self) -> FifoRead:
+        """Read the FIFO to empty (FIFO_LENGTH bytes plus the sensortime frame,
+        in SMBus blocks of 32) and parse its header-mode frames.  A frame cut
+        by the end of the read is kept and completed by the next read."""
+        length = self.fifo_length()
+        data = list(self._fifo_partial)
+        self._fifo_partial = []
+        need = length + 4 if length else 0
+        while need > 0:
+            n = min(_FIFO_CHUNK, need)
+            data += self.read_block(REG_FIFO_DATA, n)
+            need -= n
+        return self._parse_fifo(data)
+
+    def _parse_fifo(self, b: list[int]) -> FifoRead:
+        frames: list[ImuReading] = []
+        sensortime = None
+        skipped = 0
+        i = 0
+        n = len(b)
+        while i < n:
+            h = b[i]
+            if h == 0x80:  # over-read: the FIFO is empty
+                break
+            if h & 0xC0 == 0x80:  # regular frame: <mag><gyr><acc> in bits 4..2
+                mag, gyr, acc = bool(h & 0x10), bool(h & 0x08), bool(h & 0x04)
+                size = 8 * mag + 6 * gyr + 6 * acc
+                if i + 1 + size > n:
+                    self._fifo_partial = b[i:]
+                    break
+                j = i + 1 + 8 * mag
+                g = (_i16(b[j], b[j + 1]), _i16(b[j + 2], b[j + 3]), _i16(b[j + 4], b[j + 5])) if gyr else (0, 0, 0)
+                j += 6 * gyr
+                a = (_i16(b[j], b[j + 1]), _i16(b[j + 2], b[j + 3]), _i16(b[j + 4], b[j + 5])) if acc else (0, 0, 0)
+                frames.append(ImuReading(a, g, -1, acc, gyr))
+                i += 1 + size
+            elif h in (0x40, 0x44, 0x48):  # skip (1), sensortime (3), input config (1)
+                size = 3 if h == 0x44 else 1
+                if i + 1 + size > n:
+                    self._fifo_partial = b[i:]
+                    break
+                if h == 0x44:
+                    sensortime = b[i + 1] | (b[i + 2] << 8) | (b[i + 3] << 16)
+                elif h == 0x40:
+                    skipped += b[i + 1]
+                i += 1 + size
+            else:
+                raise DeviceError(f"{self.name}: FIFO frame header 0x{h:02x} at byte {i} is not a header-mode "
+                                  "frame (is the FIFO in header mode? call enable_fifo())")
+        if sensortime is not None and frames:
+            # samples lie on the ODR grid of SENSORTIME: the last one at or
+            # before the sensortime frame, the others one period apart
+            ticks = max(1, int(round(25600.0 / self.odr_hz)))
+            last_t = sensortime - sensortime % ticks
+            last = len(frames) - 1
+            for k, f in enumerate(frames):
+                f.sensortime = (last_t - (last - k) * ticks) & 0xFFFFFF
+        return FifoRead(frames, sensortime, skipped)

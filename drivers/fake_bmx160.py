@@ -13,7 +13,12 @@ saturated at int16, data-ready bits in STATUS set at each new sample and
 cleared when the data registers are read, SENSORTIME counting at 25.6 kHz
 (39.0625 us) and wrapping at 2^24, TEMPERATURE (0x8000 while both are
 suspended), fast offset compensation (CMD 0x03 with FOC_CONF, 250 ms, then
-STATUS foc_rdy and the OFFSET registers; applied when enabled in 0x77).
+STATUS foc_rdy and the OFFSET registers; applied when enabled in 0x77), and
+the FIFO (FIFO_CONFIG_1 0x47; header mode frames 0x84/0x88/0x8C, headerless
+data otherwise; one frame per output data period; 1024 bytes, the oldest
+frames dropped on overflow and reported by a skip frame 0x40; a sensortime
+frame 0x44 when read to empty with fifo_time_en; 0x80 when over-read;
+FIFO_LENGTH 0x22-0x23; CMD 0xB0 flushes).
 
 Time comes from ``clock`` (seconds): :func:`time.monotonic` or a
 :class:`FakeClock` you advance (pass ``clock.sleep`` to the driver).
@@ -30,12 +35,14 @@ real bus does.
 
 from __future__ import annotations
 
+import collections
 import errno
 import math
 import time
 from collections.abc import Callable
 
 from .bmx160 import (
+    FIFO_CAPACITY, REG_FIFO_CONFIG_1, REG_FIFO_DATA, REG_FIFO_LENGTH,
     ACCEL_OFFSET_G_PER_LSB, CHIP_ID_BMX160, GYRO_OFFSET_DPS_PER_LSB, REG_ACC_CONF, REG_ACC_RANGE, REG_CHIP_ID,
     REG_CMD, REG_DATA_ACCEL, REG_DATA_GYRO, REG_FOC_CONF, REG_GYR_CONF, REG_GYR_RANGE, REG_OFFSET,
     REG_OFFSET_EN, REG_PMU_STATUS, REG_SENSORTIME, REG_STATUS, REG_TEMPERATURE, STATUS_DRDY_ACC,
@@ -111,6 +118,11 @@ class FakeBMX160:
         self._status = 0
         self._foc_due: float | None = None
         self.samples_latched = 0
+        self._fifo: collections.deque[bytes] = collections.deque()
+        self._fifo_bytes = 0
+        self._fifo_head = 0  # bytes of the first frame already read
+        self._fifo_dropped = 0
+        self._fifo_out = bytearray()  # control frames queued for the reader
 
     def _update(self) -> None:
         now = self.clock()
@@ -127,6 +139,7 @@ class FakeBMX160:
         self.regs[REG_SENSORTIME : REG_SENSORTIME + 3] = bytes((st & 0xFF, (st >> 8) & 0xFF, st >> 16))
         if self._foc_due is not None and now >= self._foc_due:
             self._finish_foc()
+        new = {"acc": 0, "gyr": 0}
         for kind, field, conf_reg, drdy in (("acc", 0, REG_ACC_CONF, STATUS_DRDY_ACC),
                                             ("gyr", 1, REG_GYR_CONF, STATUS_DRDY_GYR)):
             if pmu[field] != 1:  # data only in normal mode
@@ -134,10 +147,13 @@ class FakeBMX160:
                 continue
             odr = odr_from_code(self.regs[conf_reg] & 0x0F)
             index = math.floor((now - self._epoch) * odr)
-            if self._last_sample[kind] != index:
+            last = self._last_sample[kind]
+            if last != index:
+                new[kind] = 1 if last is None else max(0, min(index - last, 1000))
                 self._last_sample[kind] = index
                 self._latch(kind)
                 self._status |= drdy
+        self._fifo_push(new["acc"], new["gyr"])
         temp = -0x8000 if pmu[0] != 1 and pmu[1] != 1 else _sat16((self.temp_c - 23.0) * 512.0)
         self.regs[REG_TEMPERATURE], self.regs[REG_TEMPERATURE + 1] = _le16(temp)
         self.regs[REG_STATUS] = self._status
@@ -181,6 +197,63 @@ class FakeBMX160:
             self.regs[base + 2 * k], self.regs[base + 2 * k + 1] = _le16(_sat16(v))
         self.samples_latched += 1
 
+    def _fifo_push(self, n_acc: int, n_gyr: int) -> None:
+        """Append one frame per new sample period (state is constant between
+        updates, so the data registers hold every frame's values)."""
+        conf = self.regs[REG_FIFO_CONFIG_1]
+        acc_on, gyr_on, header = bool(conf & 0x40), bool(conf & 0x80), bool(conf & 0x10)
+        count = max(n_acc if acc_on else 0, n_gyr if gyr_on else 0)
+        if not count:
+            return
+        has_acc, has_gyr = acc_on and n_acc > 0, gyr_on and n_gyr > 0
+        frame = bytearray()
+        if header:
+            frame.append(0x80 | (0x08 if has_gyr else 0) | (0x04 if has_acc else 0))
+        if has_gyr:
+            frame += self.regs[REG_DATA_GYRO : REG_DATA_GYRO + 6]
+        if has_acc:
+            frame += self.regs[REG_DATA_ACCEL : REG_DATA_ACCEL + 6]
+        frame = bytes(frame)
+        for _ in range(count):
+            self._fifo.append(frame)
+            self._fifo_bytes += len(frame)
+            while self._fifo_bytes > FIFO_CAPACITY:
+                dropped = self._fifo.popleft()
+                self._fifo_bytes -= len(dropped) - self._fifo_head
+                self._fifo_head = 0
+                self._fifo_dropped += 1
+
+    def _fifo_length(self) -> int:
+        skip = 2 if self._fifo_dropped and self.regs[REG_FIFO_CONFIG_1] & 0x10 else 0
+        return self._fifo_bytes - self._fifo_head + len(self._fifo_out) + skip
+
+    def _fifo_read(self, length: int) -> list[int]:
+        out = bytearray()
+        conf = self.regs[REG_FIFO_CONFIG_1]
+        if self._fifo_dropped and conf & 0x10 and self._fifo_head == 0:
+            self._fifo_out[:0] = bytes((0x40, min(255, self._fifo_dropped)))
+            self._fifo_dropped = 0
+        while len(out) < length:
+            if self._fifo_out:
+                take = self._fifo_out[: length - len(out)]
+                del self._fifo_out[: len(take)]
+                out += take
+                continue
+            if not self._fifo:
+                break
+            frame = self._fifo[0]
+            take = frame[self._fifo_head : self._fifo_head + length - len(out)]
+            out += take
+            self._fifo_head += len(take)
+            if self._fifo_head == len(frame):
+                self._fifo.popleft()
+                self._fifo_bytes -= len(frame)
+                self._fifo_head = 0
+                if not self._fifo and conf & 0x12 == 0x12:  # read to empty: sensortime frame
+                    self._fifo_out += bytes([0x44]) + bytes(self.regs[REG_SENSORTIME : REG_SENSORTIME + 3])
+        out += b"\x80" * (length - len(out))  # over-read
+        return list(out)
+
     def _finish_foc(self) -> None:
         self._foc_due = None
         conf = self.regs[REG_FOC_CONF]
@@ -205,6 +278,11 @@ class FakeBMX160:
         if cmd == 0xB6:
             self.power_on_reset()
             return
+        if cmd == 0xB0:
+            self._fifo.clear()
+            self._fifo_bytes = self._fifo_head = self._fifo_dropped = 0
+            self._fifo_out.clear()
+            return
         if cmd == 0x03:
             self._status &= ~STATUS_FOC_RDY
             self._foc_due = now + FOC_DURATION_S
@@ -215,11 +293,15 @@ class FakeBMX160:
             field, mode = modes[cmd]
             self._pending = [p for p in self._pending if p[1] != field]
             self._pending.append((now + _STARTUP_S.get(cmd, 0.0), field, mode))
-        # 0xB0 FIFO flush and unknown commands: nothing to do here
+        # unknown commands: ignored, as by the chip
 
     # -- register access -------------------------------------------------------
     def read(self, reg: int, length: int = 1) -> list[int]:
         self._update()
+        n = self._fifo_length()
+        self.regs[REG_FIFO_LENGTH], self.regs[REG_FIFO_LENGTH + 1] = n & 0xFF, (n >> 8) & 0x07
+        if reg == REG_FIFO_DATA:  # no auto-increment: a burst drains the FIFO
+            return self._fifo_read(length)
         out = [self.regs[(reg + i) & 0x7F] for i in range(length)]
         span = range(reg, reg + length)
         if any(r in span for r in range(REG_DATA_ACCEL, REG_DATA_ACCEL + 6)):

@@ -168,3 +168,66 @@ def test_io_errors_name_the_sensor(rig):
     del bus.devices[0x69]  # unplugged
     with pytest.raises(DeviceError, match=r"BMX160 at 0x69 on bus 1: read of 16 bytes at 0x0c failed"):
         chip.read()
+
+
+def test_fifo_header_mode_frames_times_and_overflow(rig):
+    clock, bus, _, s1 = rig
+    chip = BMX160(bus, 0x69, 1, sleep=clock.sleep)
+    chip.start(200, 0x05, 3)
+    chip.enable_fifo()
+    clock.advance(0.1)  # 20 periods at 200 Hz
+    got = chip.read_fifo()
+    assert len(got.frames) == 20 and got.skipped_frames == 0
+    lsb = 8192
+    f = got.frames[0]
+    assert f.accel_ready and f.gyro_ready
+    assert f.accel_raw == (round(0.6 * lsb), 0, round(-0.8 * lsb))
+    assert f.gyro_raw == tuple(round(math.degrees(w) * 131.2) for w in (0.1, -0.2, 0.3))
+    steps = {(b.sensortime - a.sensortime) & 0xFFFFFF for a, b in zip(got.frames, got.frames[1:])}
+    assert steps == {128}  # 5 ms in 39.0625 us ticks
+    assert 0 <= got.sensortime - got.frames[-1].sensortime < 128
+    assert chip.fifo_length() == 0 and chip.read_fifo().frames == []
+    clock.advance(10.0)  # overflow: 1024 bytes hold 78 frames of 13 bytes
+    full = chip.read_fifo()
+    assert len(full.frames) == 78 and full.skipped_frames == 255  # the skip frame's count saturates
+    assert chip.fifo_length() == 0
+    chip.enable_fifo(accel=True, gyro=False, sensortime=False)
+    clock.advance(0.05)
+    acc_only = chip.read_fifo()
+    assert len(acc_only.frames) == 10 and acc_only.sensortime is None
+    assert all(fr.accel_ready and not fr.gyro_ready and fr.sensortime == -1 for fr in acc_only.frames)
+
+
+class _TickingClock(FakeClock):
+    """Time moves on at every register access: frames arrive while the
+    driver reads, so reads end in the middle of frames."""
+
+    def __call__(self) -> float:
+        self.t += 0.0007
+        return self.t
+
+
+def test_fifo_frames_cut_by_reads_are_completed_next_time():
+    clock = _TickingClock(1.0)
+    bus = FakeSMBus({0x68: FakeBMX160(clock)}, bus=1)
+    chip = BMX160(bus, 0x68, 1, sleep=clock.sleep)
+    chip.start(800, 0x03, 3)
+    chip.enable_fifo(sensortime=False)
+    t0 = clock.t
+    frames = []
+    for _ in range(40):
+        frames += chip.read_fifo().frames
+    periods = (clock.t - t0) * 800
+    # every period exactly once (+- the ends); a lost or doubled cut frame per read would be ~40 off
+    assert periods - 3 <= len(frames) <= periods + 3
+    assert all(f.accel_raw == (0, 0, 16384) and f.gyro_raw == (0, 0, 0) for f in frames)
+
+
+def test_fifo_needs_header_mode(rig):
+    clock, bus, *_ = rig
+    chip = BMX160(bus, 0x68, 1, sleep=clock.sleep)
+    chip.start(100, 0x03, 3)
+    chip.write_register(0x47, 0xC0)  # headerless FIFO
+    clock.advance(0.02)
+    with pytest.raises(DeviceError, match="not a header-mode frame"):
+        chip.read_fifo()
