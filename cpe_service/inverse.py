@@ -70,8 +70,9 @@ VAR_MAX = np.pi**2 / 3.0
 """rad^2: variance of an angle uniform on the circle, caps the covariance."""
 
 MAX_ITER = 30
-STEP_TOL = 1e-13
-"""rad: the iteration stops when a step is smaller than this."""
+STEP_TOL = 1e-10
+"""rad: the iteration stops when a step is smaller than this (Gauss-Newton
+converges quadratically on exact readings, so the error left is ~STEP_TOL^2)."""
 
 
 class InverseResult(NamedTuple):
@@ -108,7 +109,8 @@ class InverseResult(NamedTuple):
 
 def _wrap_alpha(a: np.ndarray) -> np.ndarray:
     """(-pi, pi]"""
-    return np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+    a = np.pi - np.mod(np.pi - a, 2.0 * np.pi)
+    return np.where(a <= -np.pi, a + 2.0 * np.pi, a)
 
 
 def _wrap_omega(w: np.ndarray) -> np.ndarray:
@@ -337,6 +339,9 @@ ROOT_GRID = 72
 MAX_ROOTS = 12
 """At most this many bracketed solutions per reading are refined."""
 
+GRID_PHASE = 0.381966011250105
+"""Offset of the heading grid, in steps (golden section)."""
+
 ROOT_NEWTON = 3
 """Safeguarded Newton steps on each bracketed root of the 1-D reduction."""
 
@@ -378,7 +383,9 @@ def _root_starts(
     Raises:
         GeometryError: the probe cannot rest on the pipe at any heading.
     """
-    grid = np.linspace(-np.pi, np.pi, ROOT_GRID, endpoint=False)
+    # offset by an irrational fraction of a step so that round headings (0, 90 deg, ...)
+    # where roots often sit are not grid points
+    grid = -np.pi + (np.arange(ROOT_GRID) + GRID_PHASE) * (2.0 * np.pi / ROOT_GRID)
     level = Pipe(pipe.od_m)
     # on a level pipe with unit gravity at the top, f_B = (q, 0, p)
     unit, _, valid = reading_and_jacobian(grid, 0.0, probe, level, 1.0)
@@ -435,16 +442,26 @@ def _root_starts(
                 a_new = a_root - hx / dh
             inside = np.isfinite(a_new) & (a_new > left) & (a_new < right)
             a_root = np.where(bracketed & (hx != 0.0), np.where(inside, a_new, 0.5 * (left + right)), a_root)
-        unit_r, _, _ = reading_and_jacobian(a_root, 0.0, probe, level, 1.0)
-        qr, pr = unit_r[:, 0], unit_r[:, 2]
+        unit_r, jac_r, _ = reading_and_jacobian(a_root, 0.0, probe, level, 1.0)
+        qr, pr, dq, dp = unit_r[:, 0], unit_r[:, 2], jac_r[:, 0, 0], jac_r[:, 2, 0]
         car, sar = np.cos(a_root), np.sin(a_root)
+        dh = (dp * car - pr * sar) * br[:, 0] - car * br[:, 1] - (dq * car - qr * sar) * br[:, 2]
+        # a root whose slope disagrees with the grid's secant over its cell (sign, or
+        # more than a factor 2) shares the cell with other roots (a fold): refine
+        # from the hint too
+        span = np.where(bracketed, h1 - h0, h1 - h_prev[rows, cols])
+        width = np.where(bracketed, step, 2.0 * step)
+        ratio = np.abs(dh) * width
+        folded = cross[rows, cols] & ((dh * span <= 0.0) | (ratio < 0.5 * np.abs(span)) | (ratio > 2.0 * np.abs(span)))
+        fold_rows = np.zeros(b.shape[0], dtype=bool)
+        fold_rows[rows[folded]] = True
         v1 = pr * sar * br[:, 0] + car * br[:, 1] - qr * sar * br[:, 2]
         v2 = qr * br[:, 0] + pr * br[:, 2]
         alpha[lo + rows, rank] = a_root
         omega[lo + rows, rank] = np.arctan2(v1, v2)
         used[lo + rows, rank] = True
         # near a small extremum of h a second root may share a cell
-        clustered[lo : lo + ROOT_CHUNK] = (np.count_nonzero(cross, -1) != 2) | np.any(dip, -1)
+        clustered[lo : lo + ROOT_CHUNK] = (np.count_nonzero(cross, -1) != 2) | np.any(dip, -1) | fold_rows
     return alpha, omega, used, clustered
 
 
@@ -553,7 +570,7 @@ def _solve_arrays(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter, hin
 def _solve_point(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter):
     """One reading y (k, 3): multi-start scalar Gauss-Newton, the side selection, the covariance."""
     target, weight = _body_target(y, r_bs, s)
-    a0, w0, used = _starts(target[None], probe, pipe, g, heading_hint, prior, True)
+    a0, w0, used = _starts(target[None], probe, pipe, g, heading_hint, prior)
     consts = _kernel_constants(probe, pipe, g)
     b = (float(target[0]), float(target[1]), float(target[2]))
     sols = [_gn_point(float(a), float(w), b, consts, g, max_iter) for a, w in zip(a0[used], w0[used])]
@@ -624,7 +641,7 @@ def solve(
     if method == "gn":
         a, w, cov, resid, it, conv = _solve_point(y[0], r_bs, s, probe, pipe, g, heading_hint, prior, max_iter)
     elif method == "batch":
-        a, w, cov, resid, it, conv = _solve_arrays(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter, True)
+        a, w, cov, resid, it, conv = _solve_arrays(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter)
     elif method == "lm":
         a, w, cov, resid, it, conv = _solve_lm(y[0], r_bs, s, probe, pipe, g, heading_hint, prior, max_iter)
     else:
@@ -642,7 +659,7 @@ def _solve_lm(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter):
     from scipy.optimize import least_squares
 
     target, weight = _body_target(y, r_bs, s)
-    a0, w0, used = _starts(target[None], probe, pipe, g, heading_hint, prior, True)
+    a0, w0, used = _starts(target[None], probe, pipe, g, heading_hint, prior)
     starts = list(zip(a0[used], w0[used]))
     inv_s = (1.0 / s)[:, None]
 
