@@ -313,3 +313,32 @@ def test_unmodelled_incline_changes_readings_not_config():
     f = specific_force_body(0.0, math.radians(120.0), PROBE, Pipe.from_mm(507.0, 3.0))
     np.testing.assert_allclose(acc_b.mean(0), f, atol=1e-3)
     assert np.abs(acc_a.mean(0) - acc_b.mean(0)).max() > 0.3
+
+
+def _gyro_vs_truth_rates(capture: bytes, truth: dict) -> np.ndarray:
+    """Least-squares map from truth (dalpha/dt, domega/dt) to S0's gyro (bias removed)."""
+    _, recs = _decode(capture)
+    t0 = recs[0].t_us
+    t, _, gyr, _ = _imu(recs, 0, t0)
+    tt = truth["t_s"]
+    da = np.gradient(np.unwrap(np.radians(truth["alpha_deg"])), tt)
+    dw = np.gradient(np.unwrap(np.radians(truth["omega_deg"])), tt)
+    x = np.stack([np.interp(t, tt, da), np.interp(t, tt, dw)], 1)
+    still = np.linalg.norm(x, axis=1) < 1e-6
+    g = gyr - gyr[still].mean(0)
+    coef, *_ = np.linalg.lstsq(x, g, rcond=None)
+    return coef  # (2, 3): rows dalpha, domega; columns gyro x, y, z
+
+
+def test_gyro_sign_conventions_match_the_reference_sample():
+    """The independent simulation in vectors/sample_capture and ours agree: at alpha ~ 0 on the
+    pipe, gyro z = dalpha/dt and gyro x = domega/dt (right-handed about the normal and +X)."""
+    from pathlib import Path
+
+    ref_dir = Path("/work/shared/vectors/sample_capture")
+    expected = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
+    if ref_dir.exists():
+        ref = _gyro_vs_truth_rates((ref_dir / "capture.bin").read_bytes(), sim.read_truth_csv((ref_dir / "truth.csv").read_text()))
+        np.testing.assert_allclose(ref, expected, atol=0.06)
+    res = sim.simulate("axial-tracks", seed=0)
+    np.testing.assert_allclose(_gyro_vs_truth_rates(res.capture, res.truth), expected, atol=0.06)
