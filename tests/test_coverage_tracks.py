@@ -238,3 +238,22 @@ def test_reset_and_new_track():
     assert cmap.changed is True
     rec = cmap.record()
     assert rec["tracks"] == [] and rec["roi"] is None and rec["covered_fraction"] == 0.0
+
+
+def test_ragged_outline_is_not_a_gap_but_a_short_middle_track_is():
+    s = _spacing_deg(15.0)
+    # the outer tracks drift hard (ragged clock edges) and the first stops 3 mm short: no gap
+    specs = [TrackSpec(100.0, 9.0, 0.0, 997.0), TrackSpec(100.0 + s, 0.0, backward=True),
+             TrackSpec(100.0 + 2 * s, -9.0, 0.0, 1000.0)]
+    cmap = _map()
+    feed(cmap, *scan(specs))
+    rec = cmap.record()
+    assert rec["gaps"] == []
+    # the middle track stops 100 mm short of the others: that shortfall is a gap between its neighbours
+    specs = [TrackSpec(100.0), TrackSpec(100.0 + s, 0.0, 0.0, 900.0, backward=True), TrackSpec(100.0 + 2 * s)]
+    cmap = _map()
+    feed(cmap, *scan(specs))
+    (gap,) = cmap.record()["gaps"]
+    assert gap["axial_min_mm"] == pytest.approx(900.0, abs=5.0)
+    assert gap["axial_max_mm"] == pytest.approx(1000.0, abs=5.0)
+    assert gap["area_mm2"] == pytest.approx(100.0 * (W - 30.0), rel=0.15)

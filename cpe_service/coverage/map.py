@@ -61,9 +61,12 @@ the ragged ends (end columns holding less than half the median column's
 covered cells: a track that overshot by a few mm), and the shortest arc
 (clockwise, possibly across 12:00) holding every covered row of it, the whole
 circumference when every row has something.  In that automatic
-box an uncovered region touching its first or last clock row is the ragged
-edge of the scanned band (a drifting outer track), not a hole, and is not a
-gap; with a configured ROI every uncovered region inside it is a gap.
+box the uncovered cells beyond the outermost covered cell of their axial
+column (above the top track, below the bottom one: the ragged outline of a
+drifting outer track) are outside what was scanned and never a gap, nor is
+an uncovered region lying within the first or last axial cell (a track that
+stopped a few mm short); with a configured ROI every uncovered region inside
+it is a gap.
 Gap events (``gap_found``) always use the automatic box, so the part of a
 configured ROI not yet scanned is not announced as it grows.
 """
@@ -476,12 +479,18 @@ class CoverageMap:
         }
 
     def _gaps(self, win: tuple[int, int, int, int, bool], auto: bool) -> list[tuple[Any, dict[str, Any]]]:
-        c0, _, r0, nr, wraps = win
-        window = self._window(win)
+        c0, c1, r0, _, wraps = win
+        covered = self._window(win) > 0
+        holes = ~covered
+        if auto and not wraps:
+            # the ragged clock edges of what was scanned are outside it: per axial cell, only
+            # uncovered cells with covered cells both above and below them can be a gap
+            above = np.cumsum(covered, axis=0)
+            holes &= (above > 0) & (above < above[-1])
         result = []
-        for g in find_gaps(window == 0, wraps):
-            if auto and not wraps and (g.row0 == 0 or g.row1 >= nr):
-                continue  # the ragged clock edge of what was scanned, not a hole in it
+        for g in find_gaps(holes, wraps):
+            if auto and (g.col1 <= 1 or g.col0 >= c1 - c0 - 1):
+                continue  # a track that stopped a few mm short: the ragged axial end
             rec = gap_record(
                 g,
                 col_origin=c0,

@@ -79,8 +79,8 @@ class Band:
         mask[lo_k - new_lo : hi_k - new_lo + 1] = self.mask
         self.offset, self.lo, self.hi, self.mask = new_lo, lo, hi, mask
 
-    def add_edges(self, s0: np.ndarray, c0: np.ndarray, s1: np.ndarray, c1: np.ndarray, bit: int) -> None:
-        """Add straight edges from (s0, c0) to (s1, c1): s along, c across (mm), of edge ``bit``.
+    def add_edges(self, s0: np.ndarray, c0: np.ndarray, s1: np.ndarray, c1: np.ndarray, bits: np.ndarray) -> None:
+        """Add straight edges from (s0, c0) to (s1, c1): s along, c across (mm), of edges ``bits`` (1 or 2 each).
 
         The edge's across value is sampled at every cell centre it passes and
         at both its ends.
@@ -99,6 +99,7 @@ class Band:
         c = c0[seg] + t * (c1 - c0)[seg]
         ks = np.concatenate([k, np.floor(s0 / cell).astype(np.int64), np.floor(s1 / cell).astype(np.int64)])
         cs = np.concatenate([c, c0, c1])
+        bs = np.concatenate([bits[seg], bits, bits]).astype(np.uint8)
         if self.period:
             ks = np.mod(ks, self.period)
         else:
@@ -106,7 +107,7 @@ class Band:
             ks = ks - self.offset
         np.minimum.at(self.lo, ks, cs)
         np.maximum.at(self.hi, ks, cs)
-        self.mask[np.unique(ks)] |= np.uint8(bit)
+        np.bitwise_or.at(self.mask, ks, bs)
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(k, lo, hi) of the cells both edges reached."""
@@ -191,9 +192,12 @@ class Track:
         u, v = ends[..., 0], ends[..., 1]
         self.f_axial = [min(self.f_axial[0], float(u.min())), max(self.f_axial[1], float(u.max()))]
         self.f_arc = [min(self.f_arc[0], float(v.min())), max(self.f_arc[1], float(v.max()))]
-        for a, b, bit in ((0, 2, 1), (1, 3, 2)):  # left edge, right edge
-            self.axial_band.add_edges(u[:, a], v[:, a], u[:, b], v[:, b], bit)
-            self.arc_band.add_edges(v[:, a], u[:, a], v[:, b], u[:, b], bit)
+        # the left edge (left0 -> left1, bit 1) and the right edge (right0 -> right1, bit 2)
+        u0, v0 = np.concatenate([u[:, 0], u[:, 1]]), np.concatenate([v[:, 0], v[:, 1]])
+        u1, v1 = np.concatenate([u[:, 2], u[:, 3]]), np.concatenate([v[:, 2], v[:, 3]])
+        bits = np.repeat(np.array([1, 2], dtype=np.uint8), len(u))
+        self.axial_band.add_edges(u0, v0, u1, v1, bits)
+        self.arc_band.add_edges(v0, u0, v1, u1, bits)
 
     @property
     def painted(self) -> bool:
