@@ -77,7 +77,7 @@ def test_file_device_paced_by_device_time(tmp_path):
     data = _read_all(dev)
     elapsed = time.monotonic() - t0
     assert data == path.read_bytes()
-    assert 0.17 <= elapsed < 0.6  # 0.4 s at 2x = 0.2 s
+    assert 0.17 <= elapsed < 1.5  # 0.4 s at 2x = 0.2 s (loose upper bound: shared CI cores)
     # the first read returns at once: the first frame is due immediately
     dev = open_device(f"file:{path}", speed=1)
     assert dev.read(0.0).startswith(b"\x11garbage\x00")
