@@ -414,6 +414,16 @@ def _axial_tracks(name, p, seed, duration_s):
     return _finish(name, p, seed, s, total, encoder=_axial_encoder(p), meta=meta)
 
 
+#: Peak angular rate of the hand's carries (deg/s), well inside the +-250 deg/s range.
+CARRY_PEAK_DPS = 150.0
+
+
+def _move_time(angle_deg: float, fraction: float = 1.0) -> float:
+    """Seconds for a minimum-jerk turn of ``angle_deg`` (peak rate 1.875 x mean) within
+    ``fraction`` of the move to stay under :data:`CARRY_PEAK_DPS`."""
+    return 1.875 * abs(angle_deg) / CARRY_PEAK_DPS / fraction
+
+
 def _static_like(p, duration_s, poses, default_duration=30.0, reserve_s=0.0):
     """Placements held still ``hold_s``, carried ``carry_s`` between (shared by static-like
     scenarios), leaving ``reserve_s`` at the end for a scan."""
@@ -428,8 +438,12 @@ def _static_like(p, duration_s, poses, default_duration=30.0, reserve_s=0.0):
         a, w = poses[i % len(poses)]
         w_now = math.degrees(s.value("omega"))
         w_to = w_now + ((w - w_now + 180.0) % 360.0 - 180.0)  # the short way round
-        s.carry(p["carry_s"], alpha_deg=a, omega_deg=w_to)
-        placements[-1]["t_to_s"] = s.t - p["carry_s"]
+        turn = abs(w_to - w_now) + abs(a - math.degrees(s.value("alpha")))  # bounds the body turn
+        carry_s = max(p["carry_s"], _move_time(turn, 0.6))
+        if s.t + carry_s + tail >= duration_s + 1e-9:
+            break
+        s.carry(carry_s, alpha_deg=a, omega_deg=w_to)
+        placements[-1]["t_to_s"] = s.t - carry_s
         placements.append({"t_from_s": s.t, "alpha_deg": float(a), "omega_deg": float(w) % 360.0})
         s.hold(p["hold_s"])
         i += 1
@@ -665,9 +679,13 @@ def _calibration(name, p, seed, duration_s):
     t = 0.5
     for roll, pitch in CALIBRATION_ATTITUDES:
         jitter = rng.normal(0.0, 3.0, 2)
-        rots.append(rot_y(math.radians(pitch + jitter[1])) @ rot_x(math.radians(roll + jitter[0])))
+        rot = rot_y(math.radians(pitch + jitter[1])) @ rot_x(math.radians(roll + jitter[0]))
+        if rots:
+            angle = math.degrees(math.acos(np.clip((np.trace(rots[-1].T @ rot) - 1.0) / 2.0, -1.0, 1.0)))
+            t += max(p["turn_s"], _move_time(angle))
+        rots.append(rot)
         holds.append((t, t + p["hold_s"]))
-        t += p["hold_s"] + p["turn_s"]
+        t += p["hold_s"]
     natural = holds[-1][1] + 0.5
     duration_s = duration_s or natural
     traj = FreeTrajectory(np.array(rots), np.array(holds), [0.0, 0.0, 0.5], max(duration_s, natural))
