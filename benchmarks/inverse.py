@@ -29,11 +29,13 @@ PIPE = Pipe.from_mm(507.0)
 
 
 def _best_of(fn, repeat: int) -> float:
+    """Best CPU time of this process (s) over ``repeat`` runs: on a shared machine
+    the wall clock also counts other processes' turns on the core."""
     best = float("inf")
     for _ in range(repeat):
-        t0 = time.perf_counter()
+        t0 = time.process_time()
         fn()
-        best = min(best, time.perf_counter() - t0)
+        best = min(best, time.process_time() - t0)
     return best
 
 
@@ -94,7 +96,7 @@ def main() -> None:
         rows.append((label, args.n / dt, dt / args.n * 1e3, ">= 100,000 /s"))
 
     rows.append(("thesis (Table 4.3, MATLAB, analytical guess)", 1.0 / THESIS_S, THESIS_S * 1e3, ""))
-    print(f"Inverse model, probe b = l = 180 mm on a 507 mm OD pipe, one core (numpy {np.__version__})")
+    print(f"Inverse model, probe b = l = 180 mm on a 507 mm OD pipe, one core, CPU time (numpy {np.__version__})")
     print(f"{'case':<52} {'solves/s':>12} {'ms/solve':>10} {'x thesis':>9}  goal")
     print("-" * 100)
     for label, rate, ms, goal in rows:

@@ -356,8 +356,8 @@ NEAR_ROOT = 0.05
 
 
 def _root_starts(
-    target: np.ndarray, probe: Probe, pipe: Pipe
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    target: np.ndarray, probe: Probe, pipe: Pipe, newton: int = 3
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, bool]:
     """Every solution of the exact 1-D reduction, bracketed on a heading grid.
 
     The body frame at (a, w) is ``R_PB = Rx(w) R0(a)`` with ``R0(a) = [x y z]``
@@ -379,7 +379,8 @@ def _root_starts(
     Returns:
         alpha, omega (N, MAX_ROOTS) rad, ``used`` (N, MAX_ROOTS) bool, and
         ``clustered`` (N,) bool: not exactly two clean sign changes (solutions
-        may lie closer together than a grid step).
+        may lie closer together than a grid step), and whether the probe can
+        rest at every grid heading.
     Raises:
         GeometryError: the probe cannot rest on the pipe at any heading.
     """
@@ -429,7 +430,7 @@ def _root_starts(
         # safeguarded Newton on h inside each bracket [left, right] (bisection when Newton leaves it)
         bracketed = cross[rows, cols] & (h0 != 0.0)
         left, right, h_left = grid[cols], grid[cols] + step, h0
-        for _ in range(ROOT_NEWTON):
+        for _ in range(newton):
             unit_r, jac_r, _ = reading_and_jacobian(a_root, 0.0, probe, level, 1.0)
             qr, pr, dq, dp = unit_r[:, 0], unit_r[:, 2], jac_r[:, 0, 0], jac_r[:, 2, 0]
             car, sar = np.cos(a_root), np.sin(a_root)
@@ -462,24 +463,26 @@ def _root_starts(
         used[lo + rows, rank] = True
         # near a small extremum of h a second root may share a cell
         clustered[lo : lo + ROOT_CHUNK] = (np.count_nonzero(cross, -1) != 2) | np.any(dip, -1) | fold_rows
-    return alpha, omega, used, clustered
+    return alpha, omega, used, clustered, bool(np.all(valid))
 
 
 def _starts(
-    target: np.ndarray, probe: Probe, pipe: Pipe, g: float, heading_hint, prior, hint_always: bool = False
+    target: np.ndarray, probe: Probe, pipe: Pipe, g: float, heading_hint, prior, newton: int = 3
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Start points (N, S) rad and which are used, for body-frame targets (N, 3).
+
+    ``newton``: safeguarded Newton steps on the bracketed roots (the batch
+    path; the single path refines with its cheap scalar Gauss-Newton instead).
 
     Every bracketed solution of the exact 1-D reduction
     (:func:`_root_starts`), the thesis's analytical approximation (both signs
     of sin omega) where the reduction found none (a reading far from any
     pose), and the prior pose when given, else, where the reduction's
-    solutions may cluster (or always, for one reading: ``hint_always``), the
-    hint's heading with the approximation's two omegas.  Start headings where the probe cannot rest
+    solutions may cluster, the hint's heading with the approximation's two omegas.  Start headings where the probe cannot rest
     are moved to the nearest heading where it can.
     """
     a_apx, w_apx = approximate(target, pipe, g)
-    a_rt, w_rt, used_rt, clustered = _root_starts(target, probe, pipe)
+    a_rt, w_rt, used_rt, clustered, everywhere = _root_starts(target, probe, pipe, newton)
     # the approximation is refined where the grid found nothing
     fallback = np.broadcast_to(~np.any(used_rt, -1)[:, None], a_apx.shape)
     parts_a, parts_w, parts_u = [a_apx, a_rt], [w_apx, w_rt], [fallback, used_rt]
@@ -490,12 +493,14 @@ def _starts(
         # where solutions may cluster within a grid step, start at the hint too
         pa = np.broadcast_to(np.asarray(heading_hint, dtype=float).reshape(-1, 1), a_apx.shape)
         pw = w_apx
-        parts_u.append(np.broadcast_to((clustered | hint_always)[:, None], a_apx.shape))
+        parts_u.append(np.broadcast_to(clustered[:, None], a_apx.shape))
     parts_a.append(pa)
     parts_w.append(pw)
     a0 = np.concatenate(parts_a, -1)
     w0 = np.concatenate(parts_w, -1)
     used = np.concatenate(parts_u, -1)
+    if everywhere:  # every heading is feasible: so is every start
+        return a0, w0, used
     _, _, v0 = reading_and_jacobian(a0[used], w0[used], probe, pipe, g)
     bad = np.zeros(used.shape, dtype=bool)
     bad[used] = ~v0
@@ -549,11 +554,11 @@ def _prepare(readings, mounts, sigma, g: float, k_axis: int):
     return y, r_bs, s, mag, bad_mag
 
 
-def _solve_arrays(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter, hint_always=False):
+def _solve_arrays(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter):
     """Core over N readings y (N, k, 3): returns chosen (alpha, omega, cov, residual, iters, conv)."""
     n = y.shape[0]
     target, weight = _body_target(y, r_bs, s)
-    a0, w0, used = _starts(target, probe, pipe, g, heading_hint, prior, hint_always)
+    a0, w0, used = _starts(target, probe, pipe, g, heading_hint, prior, ROOT_NEWTON)
     n_s = a0.shape[-1]
     tgt = np.repeat(target, n_s, axis=0)
     a, w, cost, jac, iters, conv = _gauss_newton(a0.reshape(-1), w0.reshape(-1), tgt, used.reshape(-1), probe, pipe, g, max_iter)
@@ -570,7 +575,7 @@ def _solve_arrays(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter, hin
 def _solve_point(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter):
     """One reading y (k, 3): multi-start scalar Gauss-Newton, the side selection, the covariance."""
     target, weight = _body_target(y, r_bs, s)
-    a0, w0, used = _starts(target[None], probe, pipe, g, heading_hint, prior)
+    a0, w0, used = _starts(target[None], probe, pipe, g, heading_hint, prior, newton=0)
     consts = _kernel_constants(probe, pipe, g)
     b = (float(target[0]), float(target[1]), float(target[2]))
     sols = [_gn_point(float(a), float(w), b, consts, g, max_iter) for a, w in zip(a0[used], w0[used])]
