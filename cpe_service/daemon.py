@@ -43,6 +43,7 @@ _log = logging.getLogger("cpe.daemon")
 READ_TIMEOUT_S = 0.02  # the longest the loop waits for bytes: bounds command and stop latency
 STATUS_PERIOD_S = 1.0
 COMMAND_TIMEOUT_S = 3.0
+RESTART_AFTER_S = 0.3  # bytes without poses after a seq backstep: the device restarted
 
 
 class _Rate:
@@ -116,6 +117,7 @@ class Daemon:
             "device_errors": 0,
             "device_reconnects": 0,
             "commands": 0,
+            "stream_restarts": 0,
         }
         self._device: Any = None
         self._engine: Any = None
@@ -125,6 +127,14 @@ class Daemon:
         self._coverage_pending = False
         self._started = time.monotonic()
         self._was_connected = False
+        self._last_pose_at = 0.0
+        self._backsteps = 0
+        self._backstep_at: float | None = None
+        self._seq_offset = 0
+        self._t_offset = 0.0
+        self._since_backstep: list[bytes] = []
+        self._chunks_since_back = 0
+        self._settings: dict[str, dict[str, Any]] = {}  # estimator settings made by control commands
         self._rates = {"poses": _Rate(), "bytes": _Rate()}
 
     # ------------------------------------------------------------------ control
@@ -153,22 +163,27 @@ class Daemon:
             raise EstimationError("this daemon keeps no coverage map")
         return cov
 
-    def _run_command(self, command: str, args: dict[str, Any]) -> dict[str, Any]:
-        """A control command, on the loop's thread (the engine is not thread-safe)."""
+    def _run_command(self, command: str, args: dict[str, Any], replay: bool = False) -> dict[str, Any]:
+        """A control command, on the loop's thread (the engine is not thread-safe).
+        ``replay``: re-apply a setting to a new engine (not counted)."""
         eng = self._engine
         if command == "grid":
             return self._coverage_map().grid_payload()
-        self.counters["commands"] += 1
+        if not replay:
+            self.counters["commands"] += 1
+        if command in ("set_pipe_od", "set_heading_hint"):
+            self._settings[command] = dict(args)
         if command == "reset_coverage":
             self._coverage_map().reset()
             self._coverage_pending = True
             return {}
         if command == "new_track":
-            cov = self._coverage_map()
-            cov.new_track()
+            events = list(self._coverage_map().new_track() or [])
+            if events:
+                self._publisher.publish_events(events)
+                self.counters["events"] += len(events)
             self._coverage_pending = True
-            tracks = cov.record().get("tracks") or []
-            return {"tracks": len(tracks)}
+            return {"events": [e.get("event") for e in events]}
         if command == "set_pipe_od":
             setter = getattr(eng, "set_pipe_od", None) or eng.estimator.set_pipe_od
             setter(args["od_mm"])
@@ -243,6 +258,7 @@ class Daemon:
     def _on_device_state(self, state: str, detail: str) -> None:
         """ReconnectingReader's callback (on the loop's thread, inside ``read``)."""
         if state == "device_back":
+            self._chunks_since_back = 0
             if self._was_connected:
                 self.counters["device_reconnects"] += 1
                 self._device_event("device_back", port=detail)
@@ -275,6 +291,10 @@ class Daemon:
         if self._record is not None:
             self._record.write(data)  # fsync'd at least every second
         self._publisher.publish_raw(data)
+        self._process(data, now)
+
+    def _process(self, data: bytes, now: float) -> None:
+        """Feed the engine and publish what it produces."""
         try:
             out = self._engine.feed(data)
         except (CPEError, ValueError, ArithmeticError, IndexError) as exc:
@@ -282,9 +302,17 @@ class Daemon:
             self.counters["engine_errors"] += 1
             self._log.error("engine_error", error=repr(exc), bytes=len(data))
             return
+        if self._seq_offset or self._t_offset:
+            for rec in out.poses:
+                rec["seq"] += self._seq_offset
+                rec["t_s"] = round(rec["t_s"] + self._t_offset, 6)
+            for rec in out.events:
+                if isinstance(rec.get("t_s"), (int, float)):
+                    rec["t_s"] = round(rec["t_s"] + self._t_offset, 6)
         if out.poses:
             self._publisher.publish_poses(out.poses)
             self._last_pose = out.poses[-1]
+            self._last_pose_at = now
             self.counters["poses"] += len(out.poses)
             self._rates["poses"].add(len(out.poses), now)
         if out.events:
@@ -292,6 +320,60 @@ class Daemon:
             self.counters["events"] += len(out.events)
         if out.coverage_changed:
             self._coverage_pending = True
+        self._watch_for_restart(data, bool(out.poses), now)
+
+    def _watch_for_restart(self, data: bytes, had_poses: bool, now: float) -> None:
+        """A device whose clock restarted (power cycle, firmware reset, a replay started
+        again) sends ``seq``/``t_us`` from zero: the estimator would take every sample as
+        late until device time passes where it was.  A ``seq`` backstep followed by
+        ``RESTART_AFTER_S`` of bytes without a pose starts a new stream (see
+        :meth:`_restart_stream`).  A duplicated packet is a backstep too, but the poses go on."""
+        decoder = getattr(self._engine, "decoder", None)
+        backsteps = int(getattr(decoder, "counters", {}).get("seq_backsteps", 0))
+        self._chunks_since_back += 1
+        if backsteps > self._backsteps:
+            self._backsteps = backsteps
+            self._backstep_at = now
+            # The first chunk after a reconnect is all new stream; otherwise the chunk with the
+            # backstep also holds the old stream's tail, which the new decoder must not see.
+            self._since_backstep = [data] if self._chunks_since_back == 1 else []
+        elif self._backstep_at is not None:
+            if had_poses:
+                self._backstep_at = None
+                self._since_backstep = []
+            else:
+                self._since_backstep.append(data)
+        if self._backstep_at is not None and now - self._backstep_at >= RESTART_AFTER_S:
+            self._restart_stream(now)
+
+    def _restart_stream(self, now: float) -> None:
+        """A fresh decoder and estimator for the new stream; the coverage map is kept (its
+        open track ended), the control settings re-applied, and ``seq`` and ``t_s``
+        continued so that subscribers see them increase."""
+        from .engine import Engine
+
+        old = self._engine
+        cov = getattr(old, "coverage", None)
+        if cov is not None:
+            events = list(cov.new_track() or [])
+            if events:
+                self._publisher.publish_events(events)
+        new = Engine(self.config)
+        if cov is not None:
+            new.coverage = cov
+        self._engine = new
+        for command, args in list(self._settings.items()):
+            self._run_command(command, args, replay=True)
+        if self._last_pose is not None:
+            self._seq_offset = int(self._last_pose["seq"]) + 1
+            self._t_offset = float(self._last_pose["t_s"]) + max(now - self._last_pose_at, 0.0)
+        self._backsteps = 0
+        self._backstep_at = None
+        self.counters["stream_restarts"] += 1
+        self._log.warning("device_restarted", url=self.url, seq_from=self._seq_offset, t_from_s=round(self._t_offset, 3))
+        pending, self._since_backstep = self._since_backstep, []
+        for chunk in pending:  # the new stream's first bytes, device info and events included
+            self._process(chunk, now)
 
     def _publish_coverage(self) -> None:
         if not self._coverage_pending or not self._publisher.coverage_due():

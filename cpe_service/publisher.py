@@ -170,8 +170,10 @@ class Publisher:
             return p
 
         try:
-            self._pose = pub(wire.POSE, express=True)
-            self._events = pub(wire.EVENTS, express=True, priority=zenoh.Priority.DATA_HIGH)
+            # Not "express": a burst of poses (several per device chunk) shares one batch instead
+            # of one queue slot each, so a busy CPU does not make the drop policy discard them.
+            self._pose = pub(wire.POSE)
+            self._events = pub(wire.EVENTS, priority=zenoh.Priority.DATA_HIGH)
             self._coverage = pub(wire.COVERAGE)
             self._status = pub(wire.STATUS)
             self._raw = pub(wire.RAW) if publish_raw else None

@@ -50,10 +50,11 @@ class Notifier:
         try:
             if self._sock is None:
                 self._sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+                self._sock.setblocking(False)  # a manager that does not read must never stall the daemon
             self._sock.sendto(msg, self.address)
             return True
-        except OSError:
-            return False  # the manager went away: nothing to tell
+        except OSError:  # BlockingIOError (queue full), the manager went away: nothing to tell
+            return False
 
     def ready(self, status: str = "") -> bool:
         return self.notify(READY=1, **({"STATUS": status} if status else {}))

@@ -94,6 +94,19 @@ def test_systemd_notifications_over_a_datagram_socket(tmp_path):
     assert not Notifier({"NOTIFY_SOCKET": str(tmp_path / "gone.sock")}).ready()
 
 
+def test_a_manager_that_does_not_read_never_stalls_the_daemon(tmp_path):
+    path = str(tmp_path / "full.sock")
+    sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
+    sock.bind(path)  # never read: its queue fills up
+    try:
+        n = Notifier({"NOTIFY_SOCKET": path})
+        sent = [n.watchdog() for _ in range(5000)]  # would block forever on a blocking socket
+        assert sent[0] and not all(sent)
+        n.close()
+    finally:
+        sock.close()
+
+
 def test_abstract_notify_socket():
     name = f"cpe-test-{os.getpid()}"
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
