@@ -279,6 +279,8 @@ class StreamGenerator:
         rng = self._rng(30)
         n = len(frames)
         u = rng.uniform(size=(4, n))
+        if self._block == 0:
+            u[:, 0] = 1.0  # the power-up device info arrives: t_s counts from it
         unplugged = f.in_windows(f.unplugged, times)
         gone = (u[0] < f.drop_rate) | unplugged
         c = self.fault_counts

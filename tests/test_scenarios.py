@@ -150,8 +150,14 @@ def test_corrupt_reports_its_faults(results):
     f = res.meta["faults_injected"]
     assert all(f[k] > 0 for k in ("dropped", "crc", "truncated", "garbage", "unplugged"))
     dec = Decoder()
-    dec.feed(res.capture)
+    recs = dec.feed(res.capture)
     assert dec.counters["lost_by_seq"] >= f["dropped"] + f["unplugged"]
+    assert isinstance(recs[0], DeviceInfo) and recs[0].seq == 0  # t_s counts from the power-up packet
+    t0 = recs[0].t_us
+    s0 = np.array([(r.t_us - t0) / 1e6 for r in recs if isinstance(r, ImuSample) and r.sensor == 0])
+    assert np.isin(np.round(s0, 6), np.round(res.truth["t_s"], 6)).all()
+    (a, b), = res.meta["unplugged"]
+    assert not ((s0 >= a) & (s0 < b)).any()
 
 
 def test_taps_crawler_and_rig_configs(results):
