@@ -41,7 +41,7 @@ def scan(
     rate_hz: float = 100.0,
     omega_noise_deg: float = 0.0,
     seed: int = 0,
-    boundary: str = "scan",  # "scan": scan_start/stop per track; "index": index presses; "lift": lift/place only
+    boundary: str = "scan",  # "scan": scan_start/stop per track; "index": index presses; "lift": lift/place; "none"
     pause_s: float = 2.0,
 ) -> tuple[list[dict], list[dict]]:
     """Poses and events of a scan of the given tracks."""

@@ -163,3 +163,24 @@ def test_memory_bounded_for_10_m_full_circumference():
     assert rec["roi"]["omega_min_deg"] == 0.0 and rec["roi"]["omega_max_deg"] == 360.0
     assert len(payload["bitmap"]) < 100_000
     assert len(rec["tracks"]) == n_tracks
+
+
+@settings(deadline=None, max_examples=60)
+@given(
+    st.floats(-180.0, 180.0),
+    st.floats(20.0, 400.0),
+    st.floats(-50.0, 50.0),
+    st.floats(0.0, 1000.0),
+)
+def test_straight_sweep_covers_width_times_distance_at_any_heading(alpha, dist, u0, v0):
+    """Moving forward (body x) by ``dist`` sweeps a W x dist rectangle, whatever the heading."""
+    w = 90.0
+    a = math.radians(alpha)
+    steps = np.linspace(0.0, dist, 12)
+    u = u0 + steps * math.cos(a)
+    v = v0 - steps * math.sin(a)
+    left, right = footprint_ends(u, v, np.full_like(u, alpha), w)
+    cols, rows, _ = sweep_cells(left[:-1], right[:-1], left[1:], right[1:], 5.0, 5.0)
+    n = len(set(zip(cols.tolist(), rows.tolist())))
+    perimeter = 2 * (w + dist)
+    assert abs(n * 25.0 - w * dist) <= perimeter * 5.0 * 0.75

@@ -257,3 +257,13 @@ def test_ragged_outline_is_not_a_gap_but_a_short_middle_track_is():
     assert gap["axial_min_mm"] == pytest.approx(900.0, abs=5.0)
     assert gap["axial_max_mm"] == pytest.approx(1000.0, abs=5.0)
     assert gap["area_mm2"] == pytest.approx(100.0 * (W - 30.0), rel=0.15)
+
+
+def test_first_scan_stop_keeps_what_was_painted_before_it():
+    # a recording begun mid-scan: no scan_start, then a scan_stop; the stretch before it was a scan
+    poses, _ = scan([TrackSpec(90.0, 0.0, 0.0, 500.0)], boundary="none")
+    cmap = _map()
+    feed(cmap, poses, [{"t_s": poses[150]["t_s"], "event": "scan_stop"}])
+    (tr,) = cmap.record()["tracks"]
+    assert tr["axial_max_mm"] == pytest.approx(poses[149]["axial_mm"], abs=3.0)
+    assert tr["open"] is False
