@@ -242,8 +242,9 @@ def table(headers: list[str], rows: list[list[Any]], floatfmt: str = ".2f") -> s
     return "\n".join(lines)
 
 
-def run_engine(capture: bytes, config, chunk_bytes: int = 65536) -> tuple[list[dict], list[dict]]:
-    """Feed a capture through :class:`cpe_service.engine.Engine` in chunks, as ``cpe process`` reads a file.
+def run_engine(capture: bytes, config, chunk_bytes: int = 1 << 16) -> tuple[list[dict], list[dict]]:
+    """Feed a capture through :class:`cpe_service.engine.Engine` as ``cpe process`` does
+    (64 KiB chunks, coverage on, a final flush).
 
     Returns (poses, events).  ``config`` is a Config or a TOML tree (dict).
     """
@@ -251,19 +252,16 @@ def run_engine(capture: bytes, config, chunk_bytes: int = 65536) -> tuple[list[d
     from cpe_service.engine import Engine
 
     cfg = config if isinstance(config, Config) else config_from_dict(config)
-    engine = Engine(cfg)
+    engine = Engine(cfg, coverage=True)
     poses: list[dict] = []
     events: list[dict] = []
     for i in range(0, len(capture), chunk_bytes):
         out = engine.feed(capture[i : i + chunk_bytes])
         poses.extend(out.poses)
         events.extend(out.events)
-    finish = getattr(engine, "finish", None) or getattr(engine, "flush", None)
-    if callable(finish):
-        out = finish()
-        if out is not None:
-            poses.extend(getattr(out, "poses", []))
-            events.extend(getattr(out, "events", []))
+    out = engine.flush()
+    poses.extend(out.poses)
+    events.extend(out.events)
     return poses, events
 
 
