@@ -215,11 +215,9 @@ def _sensor_spec(p: dict[str, Any]) -> SensorSpec:
     return SensorSpec(odr_hz=float(p["odr_hz"]), accel_range=ar, gyro_range=gr)
 
 
-def _units(p: dict[str, Any], seed: int, mounts: dict[str, Any], grade=None) -> dict[int, UnitErrors]:
-    if p["ideal"]:
-        grade = None
-    elif grade is None:
-        grade = CALIBRATED if p["calibrated"] else UNCALIBRATED
+def _units(p: dict[str, Any], seed: int, mounts: dict[str, Any]) -> dict[int, UnitErrors]:
+    """Draw both sensor units: ideal, calibrated (residual errors) or as delivered."""
+    grade = None if p["ideal"] else (CALIBRATED if p["calibrated"] else UNCALIBRATED)
     rng = np.random.default_rng([seed, 7001])
     return {
         i: draw_unit(rng, parse_mount(mounts[f"s{i}"]), grade, accel_axis_error=p["accel_axis_error"])
@@ -244,9 +242,8 @@ def _finish(
     encoder: EncoderSpec | None,
     faults: FaultPlan = FaultPlan(),
     meta: dict[str, Any] | None = None,
-    grade=None,
-    mounts_true: dict[str, Any] | None = None,
 ) -> Scenario:
+    """Close the script (scan stop, optional loop) and assemble the scenario."""
     probe, _pipe_cfg, pipe_true = _probe_pipe(p)
     mounts = {"s0": "identity", "s1": p["s1_mount"]}
     period = None
@@ -256,7 +253,7 @@ def _finish(
     script.event(proto.EVENT_SCAN_STOP, 1, at=max(0.03, (period or duration_s) - 0.1))
     script.events.sort()
     traj = script.trajectory(_surface(p, probe, pipe_true), period or duration_s)
-    units = _units(p, seed, mounts_true or mounts, grade)
+    units = _units(p, seed, mounts)
     meta = dict(meta or {})
     if period is not None:
         meta["period_s"] = period
