@@ -60,7 +60,9 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "lost_after_s": 2.0,
         # estimation (issue 5): see cpe_service/estimation/estimator.py
         "accel_bias_std_mps2": 0.03,  # residual accelerometer offset after calibration (1-sigma per axis), sets the sigma floor
-        "gyro_bias_std_dps": 0.5,  # gyro bias uncertainty until learnt at rest
+        "accel_bias_corr_s": 1.0,  # time over which the residual offsets count as one measurement
+        "gyro_bias_std_dps": 0.5,
+        "gyro_scale_error": 0.003,  # gyro scale and cross-axis error (fraction of the rate)  # gyro bias uncertainty until learnt at rest
         "motion_noise_mps2_per_radps": 0.1,  # extra accel noise per rad/s of body rotation
         "off_model_deg": 5.0,  # body rotation the pipe model cannot make -> lifted (without a contact switch)
         "settle_s": 0.2,  # calm time before (re)acquiring after a lift

@@ -15,7 +15,8 @@ import math
 import numpy as np
 
 from ..errors import EstimationError
-from ..geometry import Pipe, Probe, body_rotation
+from ..geometry import Pipe, Probe
+from .ukf import bias_floor
 
 
 def rotation_angle(r1: np.ndarray, r2: np.ndarray) -> float:
@@ -58,7 +59,16 @@ class Acquirer:
         heading_hint_rad: the nominal heading (first placement).
     """
 
-    def __init__(self, probe: Probe, pipe: Pipe, mounts: dict[int, np.ndarray], g: float, heading_hint_rad: float) -> None:
+    def __init__(
+        self,
+        probe: Probe,
+        pipe: Pipe,
+        mounts: dict[int, np.ndarray],
+        g: float,
+        heading_hint_rad: float,
+        bias_std: float = 0.0,
+    ) -> None:
+        self.bias_std = bias_std
         self.probe = probe
         self.pipe = pipe
         self.mounts = mounts
@@ -70,6 +80,7 @@ class Acquirer:
         readings: dict[int, np.ndarray],
         sigma: float,
         carried: np.ndarray | None = None,
+        carried_std_rad: float = math.radians(5.0),
     ) -> tuple[float, float, np.ndarray, float]:
         """(omega, alpha, cov [omega, alpha] 2x2 rad^2, residual m/s^2).
 
@@ -78,6 +89,9 @@ class Acquirer:
             sigma: per-axis 1-sigma of those means (m/s^2).
             carried: R_PB carried by the gyroscope, or None (first placement:
                 the heading hint picks the side).
+            carried_std_rad: 1-sigma of the carried heading.  Where gravity
+                hardly sees the heading (near 12:00 and 6:00) the carried
+                heading is fused with the inverse's by their variances.
         Raises:
             EstimationError: no usable reading, or the inverse fails.
         """
@@ -88,17 +102,39 @@ class Acquirer:
             raise EstimationError("no accelerometer reading to acquire the pose from")
         y = np.stack([readings[s] for s in sensors])
         mounts = np.stack([self.mounts[s] for s in sensors])
-        hints = [self.heading_hint] if carried is None else [0.0, math.pi / 2, math.pi, -math.pi / 2]
-        best = None
-        for hint in hints:
-            res = solve(y, self.probe, self.pipe, mounts, heading_hint=hint, g=self.g, sigma=sigma)
-            if carried is None:
-                best = res
-                break
-            r = body_rotation(res.alpha_rad, res.omega_rad, self.probe, self.pipe)
-            d = rotation_angle(r, carried)
-            if best is None or d < best[0] - 1e-9:
-                best = (d, res)
-        res = best if carried is None else best[1]
+        if carried is None:
+            res = solve(y, self.probe, self.pipe, mounts, heading_hint=self.heading_hint, g=self.g, sigma=sigma)
+        else:
+            a_c, w_c = pose_from_rotation(carried)
+            res = solve(y, self.probe, self.pipe, mounts, heading_hint=a_c, prior=(a_c, w_c), g=self.g, sigma=sigma)
+        omega, alpha = float(res.omega_rad) % (2 * math.pi), float(res.alpha_rad)
         cov = np.asarray(res.cov, dtype=float)[::-1, ::-1]  # inverse gives [alpha, omega]
-        return float(res.omega_rad) % (2 * math.pi), float(res.alpha_rad), cov, float(res.residual)
+        if self.bias_std > 0:
+            cov = cov + bias_floor(omega, alpha, self.probe, self.pipe, list(mounts), self.bias_std, self.g)
+        if carried is None:
+            return omega, alpha, cov, float(res.residual)
+        # fuse the heading with the carried one: x = x_i + K (x_c - x_i), K = P_i / (P_i + P_c)
+        p_i = float(cov[1, 1])
+        p_c = carried_std_rad**2
+        gain = p_i / (p_i + p_c)
+        if gain > 1e-3:
+            d = math.atan2(math.sin(a_c - alpha), math.cos(a_c - alpha))
+            alpha = math.atan2(math.sin(alpha + gain * d), math.cos(alpha + gain * d))
+            cov = cov.copy()
+            cov[1, 1] = (1.0 - gain) * p_i
+            cov[0, 1] = cov[1, 0] = (1.0 - gain) * float(cov[0, 1])
+        return omega, alpha, cov, float(res.residual)
+
+
+def pose_from_rotation(r_pb: np.ndarray) -> tuple[float, float]:
+    """Approximate (alpha, omega) rad of a body orientation R_PB near the pipe:
+    omega from the body normal ``z ~ n(omega) = (0, -sin w, cos w)``, alpha
+    from the body x axis turned back to the top (exact for a small probe)."""
+    z = r_pb[:, 2]
+    omega = math.atan2(-z[1], z[2])
+    c, s = math.cos(omega), math.sin(omega)
+    # x axis turned back by Rx(-omega)
+    x = r_pb[:, 0]
+    x0 = np.array([x[0], c * x[1] + s * x[2], -s * x[1] + c * x[2]])
+    alpha = math.atan2(x0[1], x0[0])
+    return alpha, omega % (2 * math.pi)

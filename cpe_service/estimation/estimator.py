@@ -46,7 +46,7 @@ import numpy as np
 
 from ..config import Config
 from ..errors import ConfigurationError, EstimationError, GeometryError
-from ..geometry import Pipe, Probe, body_rotation, specific_force_body
+from ..geometry import Pipe, Probe, body_rotation, reading_and_jacobian
 from ..records import make_event, make_pose
 from .acquisition import Acquirer, OrientationCarrier
 from .averaging import Averager, Bins
@@ -143,6 +143,9 @@ class Estimator:
         self._jitter = 0.0  # recent per-axis variance of bin-to-bin accel changes, (m/s^2)^2
         self._z_prev: dict[int, np.ndarray] = {}
         self._mag_ema = 0.0  # |f| - g smoothed over 0.1 s, m/s^2
+        self._wd_prev: float | None = None  # previous omega_dot, rad/s
+        self._wdd = 0.0  # omega_ddot smoothed over 30 ms, rad/s^2
+        self.lever_m = config.imu_lever_m
         self._still = _Still()
         self._still_capture_pending = False
         self._gated_s = 0.0
@@ -176,7 +179,9 @@ class Estimator:
         self.probe = probe
         self.pipe = pipe
         self.filter = PoseFilter(probe, pipe, self.mounts, self.g, gate_sigma=float(self.p["gate_sigma"]))
-        self.acquirer = Acquirer(probe, pipe, self.mounts, self.g, self._heading_hint)
+        self.acquirer = Acquirer(
+            probe, pipe, self.mounts, self.g, self._heading_hint, bias_std=float(self.p["accel_bias_std_mps2"])
+        )
 
     def set_heading_hint(self, deg: float) -> None:
         """Change the nominal heading.  On a level pipe, if the probe is on the
@@ -412,7 +417,9 @@ class Estimator:
             n_eff = max(1.0, len(window) / 5.0)
             sigma = math.sqrt((float(self.p["accel_noise_mps2"]) ** 2 + spread) / n_eff)
         try:
-            omega, alpha, cov, _ = self.acquirer.acquire(readings, sigma, carried)
+            elapsed = self._carrier.elapsed_s if self._carrier is not None else 0.0
+            carried_std = (2.0 + 1.0 * elapsed) * DEG  # gyro integration through the lift
+            omega, alpha, cov, _ = self.acquirer.acquire(readings, sigma, carried, carried_std)
         except (EstimationError, GeometryError) as exc:
             log.debug("acquisition failed at t=%.3f s: %s", t_s, exc)
             return False
@@ -447,8 +454,11 @@ class Estimator:
         p = self.p
         dt = self.dt
         rate = 0.0 if w_body is None else float(np.linalg.norm(w_body))
-        # gyro-derived rate: noise, what is left of the bias, scale/cross-axis (1 %)
-        rate_std = math.sqrt((p["gyro_noise_dps"] * DEG) ** 2 + self._gyro_bias_var + (0.01 * rate) ** 2)
+        # gyro-derived rate: noise, what is left of the bias, and the scale and
+        # cross-axis errors (gyro_scale_error of the rate; correlated over ~1 s,
+        # so each update carries sqrt(rate_hz * 1 s) times its white share)
+        k_scale = float(p["gyro_scale_error"]) * math.sqrt(self.rate_hz * 1.0)
+        rate_std = math.sqrt((p["gyro_noise_dps"] * DEG) ** 2 + self._gyro_bias_var + (k_scale * rate) ** 2)
         try:
             off = f.predict(dt, w_body, rate_std)
         except GeometryError:
@@ -467,7 +477,16 @@ class Estimator:
                 self.incline.add(np.mean([self.mounts[s] @ b.accel[k, s] for s in usable], axis=0), w_body, rates, g_mat[:, 1], dt)
         if not usable:
             return
-        z = np.concatenate(z_parts)
+        # the sensors turn with the probe about the pipe axis: remove their
+        # centripetal and tangential acceleration (lever arm from the axis)
+        wd = float(f.x[2])
+        if self._wd_prev is not None and w_body is not None:
+            self._wdd += min(1.0, dt / 0.03) * ((wd - self._wd_prev) / dt - self._wdd)
+        else:
+            self._wdd = 0.0
+        self._wd_prev = wd if w_body is not None else None
+        a_b = f.rate_map.turning_accel(float(f.x[1]), wd, self._wdd, self.lever_m)
+        z = np.concatenate([zp - a_b @ self.mounts[s] for zp, s in zip(z_parts, usable)])
         r_var = np.empty(z.size)
         base = float(p["accel_noise_mps2"]) ** 2
         k_motion = float(p["motion_noise_mps2_per_radps"])
@@ -482,9 +501,23 @@ class Estimator:
             r_var[3 * j : 3 * j + 3] = (
                 base + float(b.accel_var[k, s]) / n + mag**2 + 2.0 * self._jitter + (k_motion * rate) ** 2
             )
+        # The accelerometers' residual offsets do not average away.  Where the
+        # heading is seen weakly (near 12:00 and 6:00) they would pull it onto
+        # their own optimum, so along the heading's measurement direction u the
+        # offsets count as one measurement per accel_bias_corr_s (a consider
+        # term): R = diag(r_var) + sigma_b^2 N u u^T.
+        r_mat = np.diag(r_var)
+        _, jac, ok = reading_and_jacobian(f.x[1], f.x[0], self.probe, self.pipe, self.g)
+        if bool(ok):
+            u = np.concatenate([self.mounts[s].T @ jac[:, 0] for s in usable])
+            nu = float(np.linalg.norm(u))
+            if nu > 0:
+                u /= nu
+                n_corr = float(p["accel_bias_corr_s"]) * self.rate_hz
+                r_mat += float(p["accel_bias_std_mps2"]) ** 2 * n_corr * np.outer(u, u)
         self.stats["updates"] += 1
         try:
-            res = f.update(z, usable, r_var)
+            res = f.update(z, usable, r_mat)
         except (GeometryError, np.linalg.LinAlgError):
             self._reacquire = True
             return
@@ -617,7 +650,7 @@ class Estimator:
         sigma = float(self.p["accel_noise_mps2"]) / math.sqrt(n)
         carried = body_rotation(self.filter.x[1], self.filter.x[0], self.probe, self.pipe)
         try:
-            omega, alpha, cov, resid = self.acquirer.acquire(readings, max(sigma, 1e-5), carried)
+            omega, alpha, cov, resid = self.acquirer.acquire(readings, max(sigma, 1e-5), carried, 0.5 * DEG)
         except (EstimationError, GeometryError) as exc:
             log.debug("still capture failed: %s", exc)
             return None

@@ -29,7 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..geometry import STANDARD_GRAVITY, Pipe, Probe, body_rotation, specific_force_body, specific_force_jacobian
+from ..errors import GeometryError
+from ..geometry import STANDARD_GRAVITY, Pipe, Probe, body_rotation, reading_and_jacobian
 
 TWO_PI = 2.0 * math.pi
 
@@ -95,6 +96,7 @@ class RateMap:
         self._alpha: float | None = None
         self._g = np.zeros((3, 2))
         self._pinv = np.zeros((2, 3))
+        self._r0 = np.eye(3)
 
     def matrix(self, alpha: float) -> tuple[np.ndarray, np.ndarray]:
         """(G (3x2), pinv(G) (2x3)) at heading alpha (rad)."""
@@ -107,8 +109,30 @@ class RateMap:
             c = np.array([s[2, 1], s[0, 2], s[1, 0]])
             self._g = np.stack([a, c], -1)
             self._pinv = np.linalg.pinv(self._g)
+            self._r0 = r[1]
             self._alpha = float(alpha)
         return self._g, self._pinv
+
+    def top_rotation(self, alpha: float) -> np.ndarray:
+        """R0(alpha) = R_PB at omega = 0 (cached like :meth:`matrix`)."""
+        self.matrix(alpha)
+        return self._r0
+
+    def turning_accel(self, alpha: float, omega_dot: float, omega_ddot: float, lever_m: np.ndarray) -> np.ndarray:
+        """Body-frame acceleration (m/s^2) of a point at ``lever_m`` (body frame,
+        from M) while the probe turns about the pipe axis.
+
+        The point is ``p = Rx(omega) q`` with ``q = (0, 0, z_D) + R0 lever``, so
+        ``a_P = omega_ddot x X q' + omega_dot^2 x X (x X q')`` and, Rx(omega)
+        commuting with the rotation about x, ``a_B = R0^T (omega_ddot (0, -q_z, q_y)
+        + omega_dot^2 (0, -q_y, -q_z))``; independent of omega.
+        """
+        r0 = self.top_rotation(alpha)
+        h = 0.5 * self.probe.track_m
+        z_d = math.sqrt(max(self.pipe.radius_m**2 - (h * math.cos(alpha)) ** 2, 0.0))
+        q = np.array([0.0, 0.0, z_d]) + r0 @ lever_m
+        a_top = np.array([0.0, -omega_ddot * q[2] - omega_dot**2 * q[1], omega_ddot * q[1] - omega_dot**2 * q[2]])
+        return r0.T @ a_top
 
     def pose_rates(self, alpha: float, w_body: np.ndarray) -> tuple[np.ndarray, float]:
         """((omega_dot, alpha_dot) rad/s, |off-model rate| rad/s) for a body rate w_B."""
@@ -200,7 +224,9 @@ class PoseFilter:
 
     def measure(self, sigmas: np.ndarray, sensors: tuple[int, ...]) -> np.ndarray:
         """Forward model for state rows (N, 4): (N, 3*len(sensors)) m/s^2."""
-        f_b = specific_force_body(sigmas[:, 1], sigmas[:, 0], self.probe, self.pipe, self.g)
+        f_b, _, valid = reading_and_jacobian(sigmas[:, 1], sigmas[:, 0], self.probe, self.pipe, self.g)
+        if not np.all(valid):
+            raise GeometryError("a sigma point left the poses where the probe rests on three contacts")
         return np.concatenate([f_b @ self.mounts[s] for s in sensors], axis=-1)
 
     # ------------------------------------------------------------------ API
@@ -256,11 +282,11 @@ class PoseFilter:
         self.ukf.P = 0.5 * (self.ukf.P + self.ukf.P.T)
         return off
 
-    def update(self, z: np.ndarray, sensors: tuple[int, ...], r_var: np.ndarray, force: bool = False) -> UpdateResult:
+    def update(self, z: np.ndarray, sensors: tuple[int, ...], r: np.ndarray, force: bool = False) -> UpdateResult:
         """Correct with accelerometer readings z (3 per sensor, m/s^2, sensor frames).
 
         Args:
-            r_var: per-component measurement variance (m/s^2)^2, len(z).
+            r: measurement covariance (m/s^2)^2: a (len(z),) diagonal or a full matrix.
             force: skip the gate (used right after acquisition).
         """
         ukf = self.ukf
@@ -269,7 +295,8 @@ class PoseFilter:
         # predicted measurement and innovation covariance (unscented transform)
         zp = ukf.Wm @ h
         dz = h - zp
-        s = (dz.T * ukf.Wc) @ dz + np.diag(r_var)
+        r_mat = np.diag(r) if np.ndim(r) == 1 else np.asarray(r, dtype=float)
+        s = (dz.T * ukf.Wc) @ dz + r_mat
         y = z - zp
         # NIS = y^T S^-1 y
         nis = float(y @ np.linalg.solve(s, y))
@@ -278,14 +305,13 @@ class PoseFilter:
             ukf.x_post = ukf.x.copy()
             ukf.P_post = ukf.P.copy()
             return UpdateResult(nis, gate, False, dof)
-        ukf.update(z, R=np.diag(r_var), hx=self._hx_row, rows=iter(h))
+        ukf.update(z, R=r_mat, hx=self._hx_row, rows=iter(h))
         ukf.P = 0.5 * (ukf.P + ukf.P.T)
         return UpdateResult(nis, gate, True, dof)
 
     def floor_cov(self, bias_std: float, sensors: tuple[int, ...]) -> np.ndarray:
-        """Angle covariance (rad^2, 2x2 [omega, alpha]) from an unknown constant
-        accelerometer offset of ``bias_std`` per axis: ``bias_std^2 (J^T J)^-1``
-        with J the stacked Jacobian of the active sensors."""
+        """:func:`bias_floor` at the current state (cached while the pose moves
+        less than 0.2 deg)."""
         if not sensors:
             return np.full((2, 2), np.inf)
         w, a = float(self.ukf.x[0]), float(self.ukf.x[1])
@@ -293,14 +319,61 @@ class PoseFilter:
         c = self._floor_cache
         if c is not None and c[0] == key and abs(_wrap(w - c[1])) < self._floor_tol and abs(_wrap(a - c[2])) < self._floor_tol:
             return c[3]
-        _, j = specific_force_jacobian(a, w, self.probe, self.pipe, self.g)
-        jj = np.zeros((2, 2))
-        for s in sensors:
-            js = self.mounts[s].T @ j  # columns: d/dalpha, d/domega
-            jj += js.T @ js
-        # reorder to [omega, alpha]
-        jj = jj[::-1, ::-1]
-        jj += np.eye(2) * 1e-9
-        out = bias_std**2 * np.linalg.inv(jj)
+        out = bias_floor(w, a, self.probe, self.pipe, [self.mounts[s] for s in sensors], bias_std, self.g)
         self._floor_cache = (key, w, a, out)
         return out
+
+
+_DELTAS = np.radians([0.01, 0.03, 0.1, 0.3, 0.6, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 20.0, 30.0, 60.0])
+
+
+def bias_floor(
+    omega: float, alpha: float, probe: Probe, pipe: Pipe, mounts, bias_std: float, g: float = STANDARD_GRAVITY
+) -> np.ndarray:
+    """Angle covariance (rad^2, 2x2 [omega, alpha]) that an unknown constant
+    accelerometer offset of ``bias_std`` (m/s^2) per axis of each sensor
+    (mounts: R_BS of the sensors used) leaves at the pose (omega, alpha) rad.
+
+    Linear part: ``bias_std^2 (J^T J)^-1`` with J the stacked Jacobian.  Where
+    an angle is seen only to second order (the heading of a long probe at
+    12:00, where the contacts' pitch is extremal) the linear value is far too
+    small, so each angle's variance is at least ``delta^2`` with ``delta`` the
+    smallest change of that angle that moves the stacked reading by
+    ``bias_std`` (which is the linear value when the model is linear).
+    """
+    d = _DELTAS
+    n = d.size
+    om = np.concatenate([[omega], omega + d, omega - d, np.full(2 * n, omega)])
+    al = np.concatenate([[alpha], np.full(2 * n, alpha), alpha + d, alpha - d])
+    f_b, jac, valid = reading_and_jacobian(al, om, probe, pipe, g)
+    jj = np.zeros((2, 2))
+    dist2 = np.zeros(om.size)
+    for m in mounts:
+        m = np.asarray(m, dtype=float)
+        js = m.T @ jac[0]  # columns: d/dalpha, d/domega
+        jj += js.T @ js
+        diff = (f_b - f_b[0]) @ m
+        dist2 += np.sum(diff * diff, axis=-1)
+    jj = jj[::-1, ::-1] + np.eye(2) * 1e-12  # reorder to [omega, alpha]
+    cov = bias_std**2 * np.linalg.inv(jj)
+    dist = np.sqrt(dist2)
+    dist[~valid] = np.inf  # an impossible pose is as good as far away
+    out = cov.copy()
+    for i, lo in enumerate((1, 1 + 2 * n)):
+        seg = dist[lo : lo + 2 * n]
+        reach = np.minimum(seg[:n], seg[n:])
+        idx = np.flatnonzero(reach >= bias_std)
+        if idx.size == 0:
+            delta = math.pi
+        elif idx[0] == 0:
+            delta = float(d[0]) * bias_std / max(float(reach[0]), 1e-300)
+        else:
+            j = idx[0]
+            # interpolate between the last delta below and the first above
+            f = (bias_std - reach[j - 1]) / max(reach[j] - reach[j - 1], 1e-300)
+            delta = float(d[j - 1] + f * (d[j] - d[j - 1]))
+        out[i, i] = max(out[i, i], min(delta, math.pi) ** 2)
+    # keep the linear correlation coefficient
+    rho = cov[0, 1] / math.sqrt(cov[0, 0] * cov[1, 1])
+    out[0, 1] = out[1, 0] = rho * math.sqrt(out[0, 0] * out[1, 1])
+    return out
