@@ -8,16 +8,19 @@ chunks, as ``cpe process`` reads a file.  The table gives the capture's
 length, its raw sample rate, the wall and CPU time of the best of ``--repeat``
 runs, the speed as a multiple of real time, and the share of one core that
 processing the stream in real time takes (CPU time / capture duration; goal
-<= 25 % at 2 x 1600 Hz).  Decoding alone (``drivers.protocol.Decoder``) is a
-row of its own so the estimator's share can be read off.  Timing is printed,
-never asserted.
+<= 25 % at 2 x 1600 Hz, judged on the Engine row).  Decoding alone
+(``drivers.protocol.Decoder``) is a row of its own so the estimator's share
+can be read off, and the whole ``cpe process`` command (reading the file,
+writing .jsonl) is one too.  Timing is printed, never asserted.
 """
 
 from __future__ import annotations
 
 import argparse
 import platform
+import tempfile
 import time
+from pathlib import Path
 
 import _common as bc
 
@@ -44,7 +47,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     import sim
-    from cpe_service.config import config_from_dict
+    from cpe_service.cli import main as cli_main
+    from cpe_service.config import config_from_dict, dumps_toml
     from drivers.protocol import Decoder
 
     rows = []
@@ -72,8 +76,19 @@ def main(argv: list[str] | None = None) -> int:
         if odr == 1600.0:
             mark = "PASS" if share <= GOAL_CPU_SHARE_1600 else "MISS"
             verdict.append(f"2 x 1600 Hz: {100 * share:.1f} % of one core (goal <= {100 * GOAL_CPU_SHARE_1600:.0f} %) {mark}")
-        rows.append([f"cpe process, 2 x {odr:g} Hz", dur, size_mb, len(poses), wall, cpu, dur / wall,
+        rows.append([f"Engine, 2 x {odr:g} Hz", dur, size_mb, len(poses), wall, cpu, dur / wall,
                      100.0 * share, mark])
+        with tempfile.TemporaryDirectory() as tmp:
+            cap = Path(tmp) / "capture.bin"
+            cap.write_bytes(res.capture)
+            conf = Path(tmp) / "cpe.toml"
+            conf.write_text(dumps_toml(res.config), encoding="utf-8")
+            argv_p = ["process", str(cap), "--config", str(conf), "-o", str(Path(tmp) / "poses.jsonl"),
+                      "--no-progress"]
+            wall_c, cpu_c, rc = _time(lambda a=argv_p: cli_main(a), args.repeat)
+            n_lines = sum(1 for _ in open(Path(tmp) / "poses.jsonl", encoding="utf-8"))
+        rows.append([f"cpe process CLI (.jsonl), 2 x {odr:g} Hz", dur, size_mb, n_lines if rc == 0 else f"rc {rc}",
+                     wall_c, cpu_c, dur / wall_c, 100.0 * cpu_c / dur, ""])
 
     print(f"Throughput of the Engine (cpe process path), scenario {args.scenario}, best of {args.repeat}, "
           f"{platform.python_implementation()} {platform.python_version()} on {platform.machine()}")
