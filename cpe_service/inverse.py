@@ -58,9 +58,10 @@ MAGNITUDE_TOL = 0.1
 """A reading whose magnitude differs from g by more than this fraction of g is
 rejected (the probe is moving or a sensor is faulty)."""
 
-SIDE_CHI2 = 9.0
-"""Solutions within this chi-square of the best fit are indistinguishable from
-gravity alone; the heading hint (or the prior) chooses among them."""
+SIDE_CHI2 = 1.0
+"""Solutions within this chi-square of the best fit (one sigma) are
+indistinguishable from gravity alone; the heading hint (or the prior) chooses
+among them.  Exact twins (the two sides of a level pipe) differ by 0."""
 
 RESIDUAL_TOL = 0.05
 """A best fit whose residual exceeds this fraction of g is no solution (wrong
@@ -69,7 +70,7 @@ mounts, probe geometry or incline, or a moving probe)."""
 VAR_MAX = np.pi**2 / 3.0
 """rad^2: variance of an angle uniform on the circle, caps the covariance."""
 
-MAX_ITER = 30
+MAX_ITER = 200
 STEP_TOL = 1e-10
 """rad: the iteration stops when a step is smaller than this (Gauss-Newton
 converges quadratically on exact readings, so the error left is ~STEP_TOL^2)."""

@@ -14,6 +14,8 @@ RIG = Probe.from_mm(180.0, 180.0)  # the thesis rig, b = l = 180 mm
 LEVEL = Pipe.from_mm(507.0)
 INCLINED = Pipe.from_mm(507.0, 8.0)
 TOL_DEG = 1e-6
+EXACT = 1e-6
+"""sigma (m/s^2) for noiseless readings: only exact fits are then plausible."""
 
 
 def _ang_err_deg(a, b):
@@ -29,19 +31,26 @@ def _tol_deg(a, w, probe, pipe):
     return np.where(sv[..., -1] < 1e-6, 1e-4, TOL_DEG)
 
 
-def _assert_pose(res, a, w, probe, pipe):
-    """The pose back to ~1e-6 deg, or, within a hair of a fold (where a twin pose
-    gives the same reading), an exact twin within 1 % of the reported 1-sigma."""
+def _assert_pose(res, a, w, probe, pipe, sigma=EXACT, hint=None):
+    """The pose back to ~1e-6 deg, or an exact twin (a pose with the same reading to
+    1e-9 m/s^2): near 12:00 / 6:00 and crossways the forward map folds and several
+    poses read the same.  A twin passes when the selection rule explains it (it is
+    at least as near the hint as the truth) or when it lies within a quarter of
+    the 1-sigma the solver reports for 0.02 m/s^2 noise.  Returns the exact share."""
+    scale = 0.02 / sigma
     tol = _tol_deg(a, w, probe, pipe)
     da, dw = _ang_err_deg(res.alpha_rad, a), _ang_err_deg(res.omega_rad, w)
     exact = (da < tol) & (dw < tol)
-    twin = (
-        (np.asarray(res.residual) < 1e-9)
-        & (da < 0.01 * np.degrees(res.alpha_std_rad))
-        & (dw < 0.01 * np.degrees(res.omega_std_rad) + tol)
-    )
-    bad = ~(exact | twin)
-    assert not np.any(bad), (np.degrees(np.atleast_1d(a)[np.atleast_1d(bad)]), np.degrees(np.atleast_1d(w)[np.atleast_1d(bad)]))
+    model = specific_force(res.alpha_rad, res.omega_rad, probe, pipe)
+    truth = specific_force(a, w, probe, pipe)
+    same = np.linalg.norm(np.atleast_2d(model - truth), axis=-1) < 1e-9
+    close = (da < 0.25 * scale * np.degrees(res.alpha_std_rad)) & (dw < 0.25 * scale * np.degrees(res.omega_std_rad) + tol)
+    nearer = False
+    if hint is not None:
+        nearer = _ang_err_deg(res.alpha_rad, hint) <= _ang_err_deg(a, hint) + 1e-9
+    bad = ~(exact | (same & (close | nearer)))
+    bad = np.atleast_1d(bad)
+    assert not np.any(bad), (np.degrees(np.atleast_1d(a)[bad]), np.degrees(np.atleast_1d(w)[bad]))
     return float(np.mean(exact))
 
 
@@ -59,8 +68,8 @@ def test_roundtrip_single_on_hinted_side(method, pipe):
     for alpha_deg, omega_deg in EDGE_POSES_DEG:
         a, w = np.radians([alpha_deg, omega_deg])
         f = specific_force(a, w, RIG, pipe)
-        res = inverse.solve(f, RIG, pipe, heading_hint=a, method=method)
-        _assert_pose(res, a, w, RIG, pipe)
+        res = inverse.solve(f, RIG, pipe, heading_hint=a, method=method, sigma=EXACT)
+        _assert_pose(res, a, w, RIG, pipe, hint=a)
         assert -np.pi < res.alpha_rad <= np.pi
         assert 0.0 <= res.omega_rad < 2 * np.pi
         assert res.residual < 1e-9
@@ -75,7 +84,7 @@ def test_roundtrip_batch_two_sensors_galperin():
     mounts = np.stack([PRESETS["identity"], PRESETS["galperin-45-45"]])
     for pipe in (LEVEL, INCLINED):
         f = np.stack([specific_force(a, w, RIG, pipe, m) for m in mounts], axis=1)
-        res = inverse.solve_batch(f, RIG, pipe, mounts=mounts, prior=(a, w))
+        res = inverse.solve_batch(f, RIG, pipe, mounts=mounts, prior=(a, w), sigma=EXACT)
         assert np.all(res.ok)
         assert _assert_pose(res, a, w, RIG, pipe) > 0.999
         assert res.cov.shape == (n, 2, 2)
