@@ -20,7 +20,10 @@ errors wrapped to +-180 deg.  Columns (deg unless said):
 
 The thesis's experimental maxima (optimisation, b = 180 mm: delta omega 4.17,
 delta alpha 3.40 deg) are printed as a row of their own.  The reference
-sample capture (../shared/vectors/sample_capture) is a row too.
+sample capture (../shared/vectors/sample_capture) is a row too, and so is the
+calibration round trip: an uncalibrated unit on the pipe, configured without
+and with what ``cpe calibrate`` fits from the ``calibration`` capture of the
+same unit.
 """
 
 from __future__ import annotations
@@ -73,12 +76,37 @@ def evaluate(name: str, capture: bytes, truth: dict, config, prototype: bool) ->
     return row, miss
 
 
+def calibration_rows(seed: int) -> list[tuple[str, bytes, dict, dict]]:
+    """The calibration round trip: an uncalibrated unit on the pipe (``static``, same seed, so the same
+    accelerometers as the ``calibration`` capture), configured without and with what ``cpe calibrate``
+    fits from the ``calibration`` capture.  Only the accelerometer keys are carried over: the simulator
+    draws each scenario's true mounts independently, so the fitted S1 mount belongs to the other capture."""
+    import copy
+
+    import sim
+    from cpe_service import calibration as calmod
+
+    cal_res = sim.simulate("calibration", seed=seed)
+    fit = calmod.calibration_tree(calmod.calibrate(calmod.read_imu(cal_res.capture)))
+    res = sim.simulate("static", seed=seed, calibrated=False)
+    tree = copy.deepcopy(res.config)
+    for name, keys in fit["sensors"].items():
+        tree.setdefault("sensors", {}).setdefault(name, {}).update(
+            {k: v for k, v in keys.items() if k != "mount"}
+        )
+    return [
+        ("static, uncalibrated unit", res.capture, res.truth, res.config),
+        ("  + cpe calibrate (accel keys)", res.capture, res.truth, tree),
+    ]
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seed", type=int, default=0, help="simulation seed (default 0)")
     parser.add_argument("--scenario", action="append", default=[], help="only these scenarios (repeatable)")
     parser.add_argument("--no-prototype", action="store_true", help="skip the Eddyfi prototype UKF columns")
     parser.add_argument("--no-sample", action="store_true", help="skip the reference sample capture row")
+    parser.add_argument("--no-calibration", action="store_true", help="skip the calibration round-trip rows")
     args = parser.parse_args(argv)
 
     import sim
@@ -111,6 +139,15 @@ def main(argv: list[str] | None = None) -> int:
         rows.append(row)
         if miss:
             misses["sample_capture"] = miss
+    if not args.no_calibration and not args.scenario:
+        try:
+            for name, capture, truth, tree in calibration_rows(args.seed):
+                row, miss = evaluate(name, capture, truth, tree, not args.no_prototype)
+                rows.append(row)
+                if miss:
+                    misses[name.strip()] = miss
+        except Exception as exc:
+            notes.append(f"calibration round trip: {type(exc).__name__}: {exc}")
     thesis = ["thesis experiment (max)", math.nan, "", "", math.nan, math.nan, math.nan, bc.THESIS_MAX_OMEGA_DEG,
               math.nan, math.nan, math.nan, bc.THESIS_MAX_ALPHA_DEG, math.nan, math.nan, math.nan, ""]
     rows.append(thesis)
