@@ -50,7 +50,8 @@ def run(args: argparse.Namespace) -> int:
     from ..config import config_from_dict, dumps_toml, load_config
     from ..errors import ConfigurationError
 
-    config = load_config(args.config, args.overrides)
+    # An absolute path, so that relative paths inside it (device.url = "file:...") stay right wherever -o writes.
+    config = load_config(Path(args.config).resolve() if args.config else None, args.overrides)
     if args.min_still_s <= 0:
         raise ConfigurationError(f"--min-still-s must be > 0, got {args.min_still_s:g}")
     path = Path(args.capture)
@@ -107,7 +108,10 @@ def run(args: argparse.Namespace) -> int:
         tree = calmod.calibration_tree(cal)
         header += "\nmerge these sections into your configuration (or run with --config FILE for a complete one)"
     config_from_dict(tree)  # what we write must load
-    Path(args.output).write_text(dumps_toml(tree, header), encoding="utf-8")
+    try:
+        Path(args.output).write_text(dumps_toml(tree, header), encoding="utf-8")
+    except OSError as exc:
+        raise ConfigurationError(f"cannot write {args.output}: {exc.strerror or exc}") from exc
     load_config(args.output)
     print(f"\nwrote {args.output}", file=out)
     return 0
