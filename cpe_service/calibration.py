@@ -188,15 +188,26 @@ def intersect_intervals(
     return out
 
 
-def segment_means(series: ImuSeries, intervals: list[tuple[float, float]]) -> tuple[np.ndarray, np.ndarray]:
-    """Mean accelerometer reading (K, 3) and sample count (K,) over each interval."""
-    idx0 = np.searchsorted(series.t_s, [iv[0] for iv in intervals], side="left")
-    idx1 = np.searchsorted(series.t_s, [iv[1] for iv in intervals], side="right")
-    c = np.cumsum(np.vstack([np.zeros((1, 3)), series.accel]), axis=0)
+def interval_means(
+    t_s: np.ndarray, x: np.ndarray, intervals: list[tuple[float, float]]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Mean of the samples x (N, k) at sorted times t_s inside each interval: (K, k) means, (K,) counts.
+
+    Raises:
+        EstimationError: an interval holds no sample.
+    """
+    idx0 = np.searchsorted(t_s, [iv[0] for iv in intervals], side="left")
+    idx1 = np.searchsorted(t_s, [iv[1] for iv in intervals], side="right")
+    c = np.cumsum(np.vstack([np.zeros((1, x.shape[1])), x]), axis=0)
     counts = (idx1 - idx0).astype(float)
     if np.any(counts <= 0):
         raise EstimationError("a still interval holds no sample of the sensor")
     return (c[idx1] - c[idx0]) / counts[:, None], counts
+
+
+def segment_means(series: ImuSeries, intervals: list[tuple[float, float]]) -> tuple[np.ndarray, np.ndarray]:
+    """Mean accelerometer reading (K, 3) and sample count (K,) over each interval."""
+    return interval_means(series.t_s, series.accel, intervals)
 
 
 def distinct_orientations(vectors: np.ndarray, angle_deg: float = DISTINCT_ANGLE_DEG) -> np.ndarray:
@@ -459,8 +470,7 @@ def calibrate(
         except EstimationError as exc:
             raise EstimationError(f"sensor {name}: {exc}") from exc
         corrected[name] = fits[name].correct(means)
-        gseries = ImuSeries(series[name].t_s, series[name].gyro, series[name].gyro)
-        gyro_bias[name] = segment_means(gseries, intervals)[0].mean(axis=0)
+        gyro_bias[name] = interval_means(series[name].t_s, series[name].gyro, intervals)[0].mean(axis=0)
     cal = Calibration(sensors=fits, intervals=intervals, gyro_bias_rps=gyro_bias)
     if "s0" in corrected and "s1" in corrected:
         r01 = wahba(corrected["s0"], corrected["s1"], counts)
