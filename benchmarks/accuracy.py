@@ -34,7 +34,6 @@ import time
 import traceback
 from pathlib import Path
 
-import numpy as np
 
 import _common as bc
 
