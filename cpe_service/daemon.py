@@ -43,6 +43,7 @@ _log = logging.getLogger("cpe.daemon")
 READ_TIMEOUT_S = 0.02  # the longest the loop waits for bytes: bounds command and stop latency
 STATUS_PERIOD_S = 1.0
 COMMAND_TIMEOUT_S = 3.0
+FEED_INTERVAL_S = 0.004  # coalesce device reads: adds at most this to the latency, saves CPU at 2 x 1600 Hz
 RESTART_AFTER_S = 0.3  # bytes without poses after a seq backstep: the device restarted
 
 
@@ -128,6 +129,7 @@ class Daemon:
         self._started = time.monotonic()
         self._was_connected = False
         self._last_pose_at = 0.0
+        self._last_feed = 0.0
         self._backsteps = 0
         self._backstep_at: float | None = None
         self._seq_offset = 0
@@ -479,7 +481,14 @@ class Daemon:
             self._drain_commands()
             data = self._device.read(READ_TIMEOUT_S)  # never raises: the reader reconnects
             if data:
-                self._handle_bytes(data, time.monotonic())
+                # Feed the engine at most every FEED_INTERVAL_S: each feed has a fixed cost, and a
+                # fast device delivers a few packets per read.  A first burst after a pause goes at once.
+                wait = self._last_feed + FEED_INTERVAL_S - time.monotonic()
+                if wait > 0:
+                    self._stop.wait(wait)
+                    data += self._device.read(0)
+                self._last_feed = time.monotonic()
+                self._handle_bytes(data, self._last_feed)
             elif self._device.eof:
                 if not eof_logged:
                     _log.warning(logfmt("capture_finished", url=self.url, bytes=self.counters["bytes"]))

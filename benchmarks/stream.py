@@ -1,0 +1,312 @@
+"""Streaming benchmark: pty -> ``cpe run`` -> zenoh -> a subscriber in another process.
+
+For each sensor rate (2 x 200 Hz and 2 x 1600 Hz by default) this script
+
+1. generates the simulated probe's byte stream (``sim``, scenario ``axial-tracks``,
+   endless, continuous device time) and writes it into a pty in real time,
+   recording when each group of packets left (``os.write`` on the master returned,
+   CLOCK_MONOTONIC, which every process on the machine shares);
+2. runs ``cpe run`` on the pty's slave (its own process, peer on 127.0.0.1);
+3. runs a subscriber through :mod:`cpe_service.client` (a third process) that notes
+   when each pose arrived;
+4. samples the daemon's CPU time and resident memory from ``/proc``.
+
+Latency is reported two ways:
+
+- ``pipeline``: from the bytes of the packet that *completes* the pose's filter update
+  (the first packet at or past ``t_s + 1/rate_hz``: the averager closes an update bin
+  half a period after its end, and ``t_s`` is the bin centre) to the pose's arrival:
+  reading, decoding, estimating, publishing and the network hop.  The goal
+  (p99 <= 10 ms) is judged on this.
+- ``since t_s``: from the bytes of the sample at the pose's own instant ``t_s``; this
+  adds the estimator's averaging window (1/rate_hz, 10 ms at 100 Hz) by design.
+
+CPU is the daemon's user+system time over the measured window, as a share of one
+core; memory is VmRSS, sampled every few seconds (``growth`` compares the last
+quarter of the run with the second quarter).
+
+Usage::
+
+    python benchmarks/stream.py                 # 1 minute per rate
+    python benchmarks/stream.py --minutes 30 --rates 1600
+
+Timing is printed, never asserted.  The machine is shared: note its load.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import queue
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import tty
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+CLK_TCK = os.sysconf("SC_CLK_TCK")
+PAGE = os.sysconf("SC_PAGE_SIZE")
+
+
+# --------------------------------------------------------------------------- subscriber process
+
+
+def subscriber_main(connect: str, probe: str, out: str) -> int:
+    """Record (arrival ns, t_s, seq) of every pose until SIGTERM; save them to ``out`` (.npy)."""
+    from cpe_service.client import Client
+
+    arrivals: list[int] = []
+    t_s: list[float] = []
+    seqs: list[int] = []
+    now = time.monotonic_ns
+
+    def on_pose(p) -> None:
+        arrivals.append(now())
+        t_s.append(p.t_s)
+        seqs.append(p.seq)
+
+    stop = threading.Event()
+    signal.signal(signal.SIGTERM, lambda *_: stop.set())
+    with Client(connect=[connect]) as client:
+        client.subscribe(probe, on_pose=on_pose, late_join=False)
+        print("subscribed", flush=True)
+        stop.wait()
+    np.save(out, np.array([arrivals, np.array(t_s) * 1e9, seqs], dtype=np.float64))
+    return 0
+
+
+# --------------------------------------------------------------------------- the pty writer
+
+
+class Writer:
+    """Serves the simulated stream on a pty master in real time; keeps (last frame time,
+    write ns) per write, and every frame's stream time."""
+
+    def __init__(self, master_fd: int, odr_hz: float, seed: int = 0) -> None:
+        import sim
+        from sim.scenarios import build
+
+        self.fd = master_fd
+        self.scenario = build("axial-tracks", seed=seed, duration_s=None, loop=True, odr_hz=odr_hz)
+        self._gen = sim.generator(self.scenario, seed)
+        self._blocks: queue.Queue = queue.Queue(maxsize=3)
+        self._stop = threading.Event()
+        self.group_t: list[float] = []  # stream time of the last frame in each write
+        self.group_ns: list[int] = []  # when that write returned
+        self.frames_written = 0
+        self.bytes_written = 0
+        self._producer = threading.Thread(target=self._produce, daemon=True)
+        self._producer.start()
+
+    def _produce(self) -> None:
+        while not self._stop.is_set():
+            blk = self._gen.next_block()
+            while not self._stop.is_set():
+                try:
+                    self._blocks.put((blk.t_s, blk.frames), timeout=0.2)
+                    break
+                except queue.Full:
+                    continue
+
+    def run(self, duration_s: float, quantum_s: float = 0.0005) -> None:
+        """Write for ``duration_s`` seconds of stream time, packets grouped per ``quantum_s``."""
+        start = time.monotonic()
+        while not self._stop.is_set():
+            t, frames = self._blocks.get()
+            i, n = 0, len(frames)
+            while i < n:
+                due = start + t[i]
+                now = time.monotonic()
+                if due > now:
+                    time.sleep(min(due - now, 0.05))
+                    continue
+                # every frame already due, up to the quantum ahead
+                j = int(np.searchsorted(t, now - start + quantum_s, side="right"))
+                j = max(j, i + 1)
+                data = b"".join(frames[i:j])
+                os.write(self.fd, data)
+                self.group_ns.append(time.monotonic_ns())
+                self.group_t.append(float(t[j - 1]))
+                self.frames_written += j - i
+                self.bytes_written += len(data)
+                i = j
+            if t[-1] >= duration_s:
+                return
+
+    def close(self) -> None:
+        self._stop.set()
+
+
+# --------------------------------------------------------------------------- /proc sampling
+
+
+def cpu_s(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as f:
+        fields = f.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / CLK_TCK  # utime, stime
+
+
+def rss_mb(pid: int) -> float:
+    with open(f"/proc/{pid}/statm") as f:
+        return int(f.read().split()[1]) * PAGE / 1e6
+
+
+def machine_load() -> str:
+    with open("/proc/loadavg") as f:
+        return " ".join(f.read().split()[:3])
+
+
+# --------------------------------------------------------------------------- one run
+
+
+def run_rate(odr_hz: float, minutes: float, port: int, tmp: Path, warmup_s: float = 5.0) -> dict:
+    from cpe_service.config import write_config
+    from tests.stream_support import free_port, stop  # noqa: F401  (stop: SIGTERM, then kill by PID)
+
+    master, slave = os.openpty()
+    tty.setraw(slave)
+    slave_path = os.ttyname(slave)
+    writer = Writer(master, odr_hz)
+    cfg = dict(writer.scenario.config)
+    cfg["probe"] = dict(cfg.get("probe", {}), id="bench")
+    cfg["device"] = {"url": slave_path}
+    cfg["zenoh"] = {"listen": [f"tcp/127.0.0.1:{port}"]}
+    cfg_path = tmp / f"bench-{int(odr_hz)}.toml"
+    write_config(cfg, cfg_path)
+    rate_hz = float(cfg.get("estimator", {}).get("rate_hz", 100.0))
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    daemon = subprocess.Popen(
+        [sys.executable, "-m", "cpe_service", "run", "--config", str(cfg_path), "--log-level", "warning"],
+        cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )
+    out = tmp / f"poses-{int(odr_hz)}.npy"
+    sub = subprocess.Popen(
+        [sys.executable, str(Path(__file__).resolve()), "--subscriber", f"tcp/127.0.0.1:{port}", "bench", str(out)],
+        cwd=ROOT, env=env, stdout=subprocess.PIPE, text=True,
+    )
+    try:
+        assert sub.stdout.readline().strip() == "subscribed"
+        time.sleep(3.0)  # the daemon imports, opens the pty and its session; the subscriber connects
+        if daemon.poll() is not None:
+            raise RuntimeError(f"cpe run exited: {daemon.stderr.read()}")
+        samples: list[tuple[float, float, float]] = []  # (monotonic s, cpu s, rss MB)
+        done = threading.Event()
+
+        def sample_proc() -> None:
+            while not done.wait(2.0):
+                samples.append((time.monotonic(), cpu_s(daemon.pid), rss_mb(daemon.pid)))
+
+        sampler = threading.Thread(target=sample_proc, daemon=True)
+        sampler.start()
+        load_before = machine_load()
+        writer.run(warmup_s + 60.0 * minutes)
+        time.sleep(0.5)  # last poses in flight
+        done.set()
+        sampler.join()
+    finally:
+        writer.close()
+        stop(sub, signal.SIGTERM, timeout=10)
+        stop(daemon, signal.SIGTERM, timeout=5)
+        err = daemon.stderr.read()
+        daemon.stderr.close()
+        sub.stdout.close()
+        os.close(master)
+        os.close(slave)
+
+    arr = np.load(out)
+    arrival_ns, t_ns, seq = arr
+    t_s = t_ns / 1e9
+    group_t = np.asarray(writer.group_t)
+    group_ns = np.asarray(writer.group_ns, dtype=np.float64)
+    keep = t_s > warmup_s
+    # the write that carried the packet completing the bin (first frame at/after t_s + 1/rate)
+    k_done = np.searchsorted(group_t, t_s[keep] + 1.0 / rate_hz - 1e-7, side="left")
+    k_at = np.searchsorted(group_t, t_s[keep] - 1e-7, side="left")
+    ok = k_done < group_t.size
+    lat_pipe = (arrival_ns[keep][ok] - group_ns[k_done[ok]]) / 1e6
+    lat_age = (arrival_ns[keep] - group_ns[np.minimum(k_at, group_t.size - 1)]) / 1e6
+    s = np.asarray(samples)
+    win = s[:, 0] >= s[0, 0] + warmup_s if len(s) > 3 else np.ones(len(s), bool)
+    sw = s[win]
+    cpu_share = (sw[-1, 1] - sw[0, 1]) / (sw[-1, 0] - sw[0, 0]) if len(sw) >= 2 else float("nan")
+    q = len(sw) // 4
+    rss_q2 = float(np.mean(sw[q:2 * q, 2])) if q else float(sw[0, 2])
+    rss_q4 = float(np.mean(sw[3 * q:, 2])) if q else float(sw[-1, 2])
+    seq_k = seq[keep]
+    lost = int((seq_k[-1] - seq_k[0] + 1) - seq_k.size) if seq_k.size else 0
+    return {
+        "odr": odr_hz,
+        "minutes": minutes,
+        "poses": int(keep.sum()),
+        "lost": lost,
+        "pose_hz": float(keep.sum() / (60.0 * minutes)),
+        "p50": float(np.percentile(lat_pipe, 50)),
+        "p99": float(np.percentile(lat_pipe, 99)),
+        "max": float(np.max(lat_pipe)),
+        "age_p50": float(np.percentile(lat_age, 50)),
+        "age_p99": float(np.percentile(lat_age, 99)),
+        "cpu": 100.0 * cpu_share,
+        "rss_start": float(sw[0, 2]),
+        "rss_max": float(np.max(sw[:, 2])),
+        "rss_growth": rss_q4 - rss_q2,
+        "frames": writer.frames_written,
+        "load": load_before,
+        "daemon_errors": [ln for ln in err.splitlines() if "ERROR" in ln][:3],
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--minutes", type=float, default=1.0, help="measured minutes per rate (default 1; the issue asks 30)")
+    ap.add_argument("--rates", type=float, nargs="+", default=[200.0, 1600.0], help="per-sensor ODRs (Hz)")
+    ap.add_argument("--subscriber", nargs=3, metavar=("CONNECT", "PROBE", "OUT"), help=argparse.SUPPRESS)
+    a = ap.parse_args(argv)
+    if a.subscriber:
+        return subscriber_main(*a.subscriber)
+
+    from tests.stream_support import free_port
+
+    rows = []
+    with tempfile.TemporaryDirectory(prefix="cpe-bench-") as d:
+        for odr in a.rates:
+            rows.append(run_rate(odr, a.minutes, free_port(), Path(d)))
+    print(f"streaming benchmark: pty -> cpe run -> zenoh (tcp 127.0.0.1) -> subscriber process; "
+          f"{a.minutes:g} min per rate after 5 s warm-up; {os.cpu_count()} CPUs")
+    hdr = (f"{'sensors':>10} {'poses':>7} {'lost':>5} {'pose Hz':>8} | {'pipeline latency ms':^25} | "
+           f"{'since t_s ms':^13} | {'daemon CPU':>10} | {'RSS MB start/max/growth':>24} | load before")
+    print(hdr)
+    print(f"{'':>10} {'':>7} {'':>5} {'':>8} | {'p50':>7} {'p99':>8} {'max':>8} | {'p50':>6} {'p99':>6} | "
+          f"{'% core':>10} | {'':>24} |")
+    print("-" * len(hdr))
+    for r in rows:
+        print(
+            f"{'2x' + format(r['odr'], '.0f') + ' Hz':>10} {r['poses']:7d} {r['lost']:5d} {r['pose_hz']:8.1f} | "
+            f"{r['p50']:7.2f} {r['p99']:8.2f} {r['max']:8.2f} | {r['age_p50']:6.1f} {r['age_p99']:6.1f} | "
+            f"{r['cpu']:10.1f} | {r['rss_start']:7.1f} {r['rss_max']:7.1f} {r['rss_growth']:+8.1f} | {r['load']}"
+        )
+    print("goals: pipeline p99 <= 10 ms; <= 25 % of one core at 2x1600 Hz; <= 120 MB resident, no growth")
+    for r in rows:
+        verdict = []
+        if r["p99"] > 10:
+            verdict.append(f"p99 {r['p99']:.1f} ms > 10")
+        if r["odr"] >= 1600 and r["cpu"] > 25:
+            verdict.append(f"CPU {r['cpu']:.0f} % > 25")
+        if r["rss_max"] > 120:
+            verdict.append(f"RSS {r['rss_max']:.0f} MB > 120")
+        if r["daemon_errors"]:
+            verdict.append("daemon errors: " + "; ".join(r["daemon_errors"]))
+        print(f"  2x{r['odr']:.0f} Hz: {'all goals met' if not verdict else 'MISSED: ' + ', '.join(verdict)}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
