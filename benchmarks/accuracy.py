@@ -34,10 +34,11 @@ import time
 import traceback
 from pathlib import Path
 
-
 import _common as bc
 
 SAMPLE_DIR = Path("/work/shared/vectors/sample_capture")
+if not SAMPLE_DIR.is_dir():  # a copy inside the repository, when published
+    SAMPLE_DIR = bc.ROOT / "vectors" / "sample_capture"
 SKIP = {"calibration"}
 
 HEADERS = [

@@ -12,6 +12,8 @@ from cpe_service.prototype import PrototypeUKF, average_bins, process_capture
 
 G = 9.80665
 SAMPLE = Path("/work/shared/vectors/sample_capture")
+if not SAMPLE.exists():  # a copy inside the repository, when published
+    SAMPLE = Path(__file__).resolve().parents[1] / "vectors" / "sample_capture"
 
 
 def small_probe_reading(alpha_deg, omega_deg):
