@@ -138,8 +138,13 @@ class Estimator:
         self._scanning = False
         self._track: int | None = None
         self._health = {i: _SensorHealth() for i in self.sensor_ids}
-        self._gyro_bias = np.zeros(3)
-        self._gyro_bias_var = (self.p["gyro_bias_std_dps"] * DEG) ** 2  # per axis, rad^2/s^2
+        # per sensor, body frame (each gyro has its own zero-rate offset, so a
+        # sensor dropping out must not leave the other with the mean offset)
+        self._gyro_bias = {s: np.zeros(3) for s in self.sensor_ids}
+        self._gyro_bias_var = {s: (self.p["gyro_bias_std_dps"] * DEG) ** 2 for s in self.sensor_ids}  # rad^2/s^2
+        self._bias_var_now = 0.0
+        self._gap_s = 0.0  # time without any sample, s
+        self._step_dt = self.dt
         self._jitter = 0.0  # recent per-axis variance of bin-to-bin accel changes, (m/s^2)^2
         self._z_prev: dict[int, np.ndarray] = {}
         self._mag_ema = 0.0  # |f| - g smoothed over 0.1 s, m/s^2
@@ -168,7 +173,7 @@ class Estimator:
             "reacquisitions": 0,
             "poses": 0,
             "late_samples": 0,
-            "gyro_bias_dps": [0.0, 0.0, 0.0],
+            "gyro_bias_dps": {},
             "incline_estimate_deg": None,
             "sensor_faults": 0,
         }
@@ -322,6 +327,17 @@ class Estimator:
         flags: list[str] = []
         self._health_step(b, k, t_s, events)
         self._rate_step(b, k)
+        if int(b.n_total[k].sum()) == 0:
+            # nothing from either sensor (a lost link): no pose; the next update predicts across the gap
+            self._gap_s += dt
+            return None
+        gap, self._gap_s = self._gap_s, 0.0
+        self._step_dt = dt + gap
+        if gap > 0:
+            flags.append("data_gap")
+            if gap > float(self.p["reacquire_after_s"]) and self.mode == "on":
+                self._carrier = OrientationCarrier(body_rotation(self.filter.x[1], self.filter.x[0], self.probe, self.pipe))
+                self._reacquire = True
         usable = tuple(
             s for s in self.sensor_ids if self._health[s].fault is None and b.n_accel[k, s] > 0
         )
@@ -333,10 +349,11 @@ class Estimator:
 
         # gyro: mean of the healthy sensors, body frame, bias removed
         gyro_s = [s for s in self.sensor_ids if self._health[s].fault is None and b.n_gyro[k, s] > 0]
-        w_raw = None
-        if gyro_s:
-            w_raw = np.mean([self.mounts[s] @ b.gyro[k, s] for s in gyro_s], axis=0)
-        w_body = None if w_raw is None else w_raw - self._gyro_bias
+        w_raw = {s: self.mounts[s] @ b.gyro[k, s] for s in gyro_s}  # body frame, with offsets
+        w_body = np.mean([w_raw[s] - self._gyro_bias[s] for s in gyro_s], axis=0) if gyro_s else None
+        self._bias_var_now = (
+            float(np.mean([self._gyro_bias_var[s] for s in gyro_s])) / len(gyro_s) if gyro_s else 0.0
+        )
         if w_body is None:
             flags.append("no_gyro")
 
@@ -452,13 +469,13 @@ class Estimator:
     def _filter_step(self, usable, b, k, w_body, mag_err, quasi_static, z_parts, t_s, events, flags) -> None:
         f = self.filter
         p = self.p
-        dt = self.dt
+        dt = self._step_dt
         rate = 0.0 if w_body is None else float(np.linalg.norm(w_body))
         # gyro-derived rate: noise, what is left of the bias, and the scale and
         # cross-axis errors (gyro_scale_error of the rate; correlated over ~1 s,
         # so each update carries sqrt(rate_hz * 1 s) times its white share)
         k_scale = float(p["gyro_scale_error"]) * math.sqrt(self.rate_hz * 1.0)
-        rate_std = math.sqrt((p["gyro_noise_dps"] * DEG) ** 2 + self._gyro_bias_var + (k_scale * rate) ** 2)
+        rate_std = math.sqrt((p["gyro_noise_dps"] * DEG) ** 2 + self._bias_var_now + (k_scale * rate) ** 2)
         try:
             off = f.predict(dt, w_body, rate_std)
         except GeometryError:
@@ -522,6 +539,17 @@ class Estimator:
             self._reacquire = True
             return
         if res.accepted:
+            # The filter does not model the accelerometers' constant offsets, so
+            # its heading variance would shrink far below the error they leave
+            # and later corrections would crawl; keep it at least at the offset
+            # floor (up to 1 deg: beyond, the heading is too weakly seen to be
+            # pulled by the accelerometers at all).
+            floor_a = min(float(f.floor_cov(float(p["accel_bias_std_mps2"]), usable)[1, 1]), DEG**2)
+            pa = float(f.ukf.P[1, 1])
+            if 0 < pa < floor_a:
+                sc = np.ones(f.ukf.P.shape[0])
+                sc[1] = math.sqrt(floor_a / pa)
+                f.ukf.P = f.ukf.P * np.outer(sc, sc)
             self.stats["accepted"] += 1
             self._gated_s = 0.0
         else:
@@ -595,14 +623,17 @@ class Estimator:
         # gyro bias: the probe is still, so the gyro should read zero.  A scalar
         # Kalman filter per axis: bias random walk (bias_walk per sqrt(s)),
         # each still update measures it with the gyro noise of one update.
-        if w_raw is not None and st.time_s >= 0.3:
+        if w_raw and st.time_s >= 0.3:
             r = (self.p["gyro_noise_dps"] * DEG) ** 2
-            # prior: P = P + q dt ; gain K = P / (P + r) ; b = b + K (w - b) ; P = (1 - K) P
-            pv = self._gyro_bias_var + (0.002 * DEG) ** 2 * self.dt
-            gain = pv / (pv + r)
-            self._gyro_bias = self._gyro_bias + gain * (w_raw - self._gyro_bias)
-            self._gyro_bias_var = (1.0 - gain) * pv
-            self.stats["gyro_bias_dps"] = [round(math.degrees(v), 4) for v in self._gyro_bias]
+            for s, w in w_raw.items():
+                # prior: P = P + q dt ; gain K = P / (P + r) ; b = b + K (w - b) ; P = (1 - K) P
+                pv = self._gyro_bias_var[s] + (0.002 * DEG) ** 2 * self.dt
+                gain = pv / (pv + r)
+                self._gyro_bias[s] = self._gyro_bias[s] + gain * (w - self._gyro_bias[s])
+                self._gyro_bias_var[s] = (1.0 - gain) * pv
+            self.stats["gyro_bias_dps"] = {
+                SENSOR_NAMES[s]: [round(math.degrees(v), 4) for v in bias] for s, bias in self._gyro_bias.items()
+            }
 
     def _jitter_step(self, usable, b: Bins, k: int) -> None:
         """EMA (0.2 s) of the per-axis variance of bin-to-bin reading changes:
@@ -693,7 +724,7 @@ class Estimator:
             if rep.mismatch:
                 flags.append("incline_mismatch")
         if quality == "ok" and (
-            len(usable) < len(self.sensor_ids) or "saturated" in flags or "no_gyro" in flags
+            len(usable) < len(self.sensor_ids) or "saturated" in flags or "no_gyro" in flags or "data_gap" in flags
             or self._gated_s > 0.1 or "incline_mismatch" in flags
         ):
             quality = "degraded"

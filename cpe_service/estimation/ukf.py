@@ -1,6 +1,7 @@
 """The pose filter: a UKF (filterpy) on the probe's clock angle and heading.
 
-State ``x = [omega, alpha, omega_dot, alpha_dot]`` (rad, rad, rad/s, rad/s):
+State ``x = [omega, alpha, omega_dot, alpha_dot, b_omega, b_alpha]`` (rad,
+rad, rad/s, rad/s, rad/s, rad/s):
 
 * Prediction is driven by the gyroscope.  On the pipe the body orientation
   is ``R_PB(alpha, omega) = Rx(omega) R0(alpha)``, so the body angular rate
@@ -8,8 +9,12 @@ State ``x = [omega, alpha, omega_dot, alpha_dot]`` (rad, rad, rad/s, rad/s):
   ``a = R0^T x_P`` (the pipe axis seen from the body) and
   ``c = vee(R0^T dR0/dalpha)`` (the body normal for a small probe).  The
   averaged gyro of an update is mapped onto ``(omega_dot, alpha_dot)`` by
-  least squares on ``G = [a c]``; the angles integrate the rates with the
-  trapezoid rule.  Without a gyro the model is constant-velocity.
+  least squares on ``G = [a c]``; what is left of the gyro offsets after the
+  at-rest estimate shows as a slowly wandering bias ``b`` of those rates
+  (random walk), which the filter estimates (integral action: a residual
+  offset would otherwise hold the angle off by offset x correction time);
+  the angles integrate ``rates - b`` with the trapezoid rule.  Without a
+  gyro the model is constant-velocity.
 * The measurement is the forward model (:mod:`cpe_service.geometry`) for
   every active accelerometer through its mount: 6 values with both sensors,
   3 with one.
@@ -152,8 +157,11 @@ class UpdateResult:
     dof: int
 
 
+DIM_X = 6
+
+
 class PoseFilter:
-    """UKF on ``[omega, alpha, omega_dot, alpha_dot]`` for one probe on one pipe.
+    """UKF on ``[omega, alpha, omega_dot, alpha_dot, b_omega, b_alpha]`` for one probe on one pipe.
 
     Args:
         probe, pipe: geometry (SI).
@@ -178,9 +186,9 @@ class PoseFilter:
         self.g = float(g)
         self.gate_sigma = float(gate_sigma)
         self.rate_map = RateMap(probe, pipe)
-        points = MerweScaledSigmaPoints(4, alpha=1.0, beta=2.0, kappa=0.0, subtract=_sigma_subtract)
+        points = MerweScaledSigmaPoints(DIM_X, alpha=1.0, beta=2.0, kappa=0.0, subtract=_sigma_subtract)
         self.ukf = UnscentedKalmanFilter(
-            dim_x=4,
+            dim_x=DIM_X,
             dim_z=6,
             dt=0.01,
             hx=self._hx_row,
@@ -200,17 +208,19 @@ class PoseFilter:
     def _fx(x: np.ndarray, dt: float, rates: np.ndarray | None = None) -> np.ndarray:
         """State transition over dt (s).
 
-        With gyro-derived rates u: angles += dt (rate_prev + u)/2 (trapezoid),
-        rates = u.  Without: angles += dt rate (constant velocity).
+        With gyro-derived rates u: rates = u - b, angles += dt (rate_prev +
+        rate)/2 (trapezoid).  Without: angles += dt rate (constant velocity).
+        The biases b are constant here (their random walk is in Q).
         """
         y = x.copy()
         if rates is None:
             # x_k+1 = x_k + dt * xdot_k
             y[0:2] = x[0:2] + dt * x[2:4]
         else:
-            # x_k+1 = x_k + dt * (xdot_k + u_k+1) / 2 ; xdot_k+1 = u_k+1
-            y[0:2] = x[0:2] + 0.5 * dt * (x[2:4] + rates)
-            y[2:4] = rates
+            # xdot_k+1 = u_k+1 - b_k ; x_k+1 = x_k + dt * (xdot_k + xdot_k+1) / 2
+            new = rates - x[4:6]
+            y[0:2] = x[0:2] + 0.5 * dt * (x[2:4] + new)
+            y[2:4] = new
         y[0] = y[0] % TWO_PI
         y[1] = _wrap(y[1])
         return y
@@ -231,12 +241,23 @@ class PoseFilter:
 
     # ------------------------------------------------------------------ API
 
-    def initialize(self, omega: float, alpha: float, cov_angles: np.ndarray, rate_std: float = 0.2) -> None:
-        """Start at (omega, alpha) rad with a 2x2 covariance (rad^2) and rates 0 +- rate_std."""
-        self.ukf.x = np.array([omega % TWO_PI, _wrap(alpha), 0.0, 0.0])
-        p = np.zeros((4, 4))
+    def initialize(
+        self,
+        omega: float,
+        alpha: float,
+        cov_angles: np.ndarray,
+        rate_std: float = 0.2,
+        bias: np.ndarray | None = None,
+        bias_std: float = math.radians(0.1),
+    ) -> None:
+        """Start at (omega, alpha) rad with a 2x2 covariance (rad^2), rates
+        0 +- rate_std (rad/s) and rate biases ``bias`` (default 0) +- bias_std."""
+        b = np.zeros(2) if bias is None else np.asarray(bias, dtype=float)
+        self.ukf.x = np.array([omega % TWO_PI, _wrap(alpha), 0.0, 0.0, b[0], b[1]])
+        p = np.zeros((DIM_X, DIM_X))
         p[:2, :2] = cov_angles
         p[2, 2] = p[3, 3] = rate_std**2
+        p[4, 4] = p[5, 5] = bias_std**2
         self.ukf.P = p
         self.ukf.x_post = self.ukf.x.copy()
         self.ukf.P_post = p.copy()
@@ -249,18 +270,28 @@ class PoseFilter:
     def P(self) -> np.ndarray:
         return self.ukf.P
 
-    def predict(self, dt: float, w_body: np.ndarray | None, rate_std: float, accel_std: float = 2.0) -> float:
-        """Prior over dt (s) from the body rate w_B (rad/s, bias removed) or none.
+    def predict(
+        self,
+        dt: float,
+        w_body: np.ndarray | None,
+        rate_std: float,
+        accel_std: float = 0.5,
+        bias_walk: float = math.radians(0.01),
+    ) -> float:
+        """Prior over dt (s) from the body rate w_B (rad/s, at-rest offsets removed) or none.
 
         Args:
             rate_std: 1-sigma of the gyro-derived pose rates (rad/s): noise,
-                bias uncertainty, off-model motion.
+                scale errors, off-model motion.
             accel_std: angular acceleration 1-sigma (rad/s^2) for the
                 constant-velocity model without a gyro.
+            bias_walk: random walk of the rate biases (rad/s per sqrt(s)).
         Returns:
             the off-model body rate (rad/s, 0 without a gyro).
         """
-        q = np.zeros((4, 4))
+        q = np.zeros((DIM_X, DIM_X))
+        # rate biases: random walk, q = walk^2 dt
+        q[4, 4] = q[5, 5] = bias_walk**2 * dt
         off = 0.0
         if w_body is not None:
             rates, off = self.rate_map.pose_rates(float(self.ukf.x[1]), w_body)
