@@ -71,6 +71,12 @@ VAR_MAX = np.pi**2 / 3.0
 """rad^2: variance of an angle uniform on the circle, caps the covariance."""
 
 MAX_ITER = 200
+SIDE_ITER = 40
+"""Iterations for the starts that are not bracketed roots (the hint's heading,
+the prior, the analytical approximation)."""
+EXACT_FIT = 1e-12
+"""A residual below this fraction of g is an exact fit: the iteration stops."""
+
 STEP_TOL = 1e-10
 """rad: the iteration stops when a step is smaller than this (Gauss-Newton
 converges quadratically on exact readings, so the error left is ~STEP_TOL^2)."""
@@ -198,7 +204,7 @@ def _gauss_newton(
     probe: Probe,
     pipe: Pipe,
     g: float,
-    max_iter: int,
+    max_iter: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Damped Gauss-Newton (Levenberg-Marquardt) on |f_B(a, w) - target|^2, vectorized.
 
@@ -208,7 +214,8 @@ def _gauss_newton(
 
     Args:
         alpha, omega: start points (M,) rad; target (M, 3) m/s^2; used (M,)
-            bool: the start points to refine (the others are left alone).
+            bool: the start points to refine (the others are left alone);
+            max_iter (M,) iterations allowed per start.
     Returns:
         alpha, omega, cost (M,) (m/s^2)^2, J (M, 3, 2) at the solution,
         iterations (M,), converged (M,) bool.  Unused starts and starts where
@@ -236,10 +243,11 @@ def _gauss_newton(
     keep = valid
     idx, a, w, bx, by, bz, rx, ry, rz, cost = (v[keep] for v in (idx, a, w, bx, by, bz, rx, ry, rz, cost))
     jac = tuple(v[keep] for v in jac)
+    cap = np.broadcast_to(np.asarray(max_iter), (m,))[idx]
     lam = np.full(idx.shape, 1e-6)
-    floor = (1e-15 * g) ** 2
+    floor = (EXACT_FIT * g) ** 2
     eps = 1e-9 * g * g
-    for it in range(1, max_iter + 1):
+    for it in range(1, int(np.max(max_iter, initial=0)) + 1):
         if idx.size == 0:
             break
         ja0, ja1, ja2, jw0, jw1, jw2 = jac
@@ -264,12 +272,9 @@ def _gauss_newton(
         lam = np.where(acc, np.maximum(lam * 0.1, 1e-12), lam * 10.0)
         # stop: a tiny accepted step or an exact fit; or no step reduces the
         # cost (a minimum to working precision)
-        fin = (acc & ((np.hypot(da, dw) < STEP_TOL) | (cost < floor))) | (lam > 1e12)
-        if it == max_iter:
-            conv = fin
-            fin = np.ones(idx.shape, dtype=bool)
-        else:
-            conv = fin
+        fin = (np.hypot(da, dw) < STEP_TOL) | (acc & (cost < floor)) | (lam > 1e12)
+        conv = fin
+        fin = fin | (it >= cap)
         if np.any(fin):
             f_idx = idx[fin]
             out_a[f_idx], out_w[f_idx], out_cost[f_idx] = a[fin], w[fin], cost[fin]
@@ -277,8 +282,8 @@ def _gauss_newton(
             out_it[f_idx] = it
             out_conv[f_idx] = conv[fin]
             live = ~fin
-            idx, a, w, bx, by, bz, rx, ry, rz, cost, lam = (
-                v[live] for v in (idx, a, w, bx, by, bz, rx, ry, rz, cost, lam)
+            idx, a, w, bx, by, bz, rx, ry, rz, cost, lam, cap = (
+                v[live] for v in (idx, a, w, bx, by, bz, rx, ry, rz, cost, lam, cap)
             )
             jac = tuple(v[live] for v in jac)
     # J (M, 3, 2): columns d/dalpha, d/domega
@@ -303,7 +308,7 @@ def _gn_point(a: float, w: float, b: tuple[float, float, float], consts: tuple, 
         return a, w, math.inf, o[3:9], 0, False
     rx, ry, rz = o[0] - bx, o[1] - by, o[2] - bz
     cost = rx * rx + ry * ry + rz * rz
-    floor = (1e-15 * g) ** 2
+    floor = (EXACT_FIT * g) ** 2
     eps = 1e-9 * g * g
     lam = 1e-6
     for it in range(1, max_iter + 1):
@@ -322,11 +327,14 @@ def _gn_point(a: float, w: float, b: tuple[float, float, float], consts: tuple, 
         o2 = _kernel(cos(a + da), sin(a + da), cos(w + dw), sin(w + dw), *consts, sqrt, _pick)
         sx, sy, sz = o2[0] - bx, o2[1] - by, o2[2] - bz
         c2 = sx * sx + sy * sy + sz * sz
+        small = math.hypot(da, dw) < STEP_TOL
         if o2[9] and c2 <= cost:
             a, w, o, cost, rx, ry, rz = a + da, w + dw, o2, c2, sx, sy, sz
             lam = max(lam * 0.1, 1e-12)
-            if math.hypot(da, dw) < STEP_TOL or cost < floor:
+            if small or cost < floor:
                 return a, w, cost, o[3:9], it, True
+        elif small:  # a step this small changes nothing: converged (rounding decides the cost)
+            return a, w, cost, o[3:9], it, True
         else:
             lam *= 10.0
             if lam > 1e12:  # no step reduces the cost: a minimum to working precision
@@ -555,6 +563,14 @@ def _prepare(readings, mounts, sigma, g: float, k_axis: int):
     return y, r_bs, s, mag, bad_mag
 
 
+def _iteration_caps(n_s: int, max_iter: int) -> np.ndarray:
+    """Iterations allowed per start column: the bracketed roots get ``max_iter``
+    (slow, linear convergence at folds), the other starts :data:`SIDE_ITER`."""
+    caps = np.full(n_s, min(max_iter, SIDE_ITER))
+    caps[2 : 2 + MAX_ROOTS] = max_iter
+    return caps
+
+
 def _solve_arrays(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter):
     """Core over N readings y (N, k, 3): returns chosen (alpha, omega, cov, residual, iters, conv)."""
     n = y.shape[0]
@@ -562,12 +578,12 @@ def _solve_arrays(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter):
     a0, w0, used = _starts(target, probe, pipe, g, heading_hint, prior, ROOT_NEWTON)
     n_s = a0.shape[-1]
     tgt = np.repeat(target, n_s, axis=0)
-    a, w, cost, jac, iters, conv = _gauss_newton(a0.reshape(-1), w0.reshape(-1), tgt, used.reshape(-1), probe, pipe, g, max_iter)
+    caps = np.tile(_iteration_caps(n_s, max_iter), n)
+    a, w, cost, jac, iters, conv = _gauss_newton(a0.reshape(-1), w0.reshape(-1), tgt, used.reshape(-1), probe, pipe, g, caps)
     shape = (n, n_s)
     a, w, cost, iters, conv = (v.reshape(shape) for v in (a, w, cost, iters, conv))
     jac = jac.reshape(shape + (3, 2))
     chi2 = weight * cost
-    conv = conv | (chi2 <= SIDE_CHI2)  # stopped early but fits within the noise
     pick = _select(a, w, chi2, conv, heading_hint, prior)
     rows = np.arange(n)
     return _finish(a[rows, pick], w[rows, pick], jac[rows, pick], weight, y, r_bs, probe, pipe, g, iters[rows, pick], conv[rows, pick])
@@ -579,9 +595,9 @@ def _solve_point(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter):
     a0, w0, used = _starts(target[None], probe, pipe, g, heading_hint, prior, newton=0)
     consts = _kernel_constants(probe, pipe, g)
     b = (float(target[0]), float(target[1]), float(target[2]))
-    sols = [_gn_point(float(a), float(w), b, consts, g, max_iter) for a, w in zip(a0[used], w0[used])]
+    caps = _iteration_caps(a0.shape[-1], max_iter)[np.flatnonzero(used[0])]
+    sols = [_gn_point(float(a), float(w), b, consts, g, int(c)) for a, w, c in zip(a0[used], w0[used], caps)]
     a, w, cost, iters, conv = (np.array([[v[i] for v in sols]]) for i in (0, 1, 2, 4, 5))
-    conv = conv | (weight * cost <= SIDE_CHI2)  # stopped early but fits within the noise
     pick = int(_select(a, w, weight * cost, conv, heading_hint, prior)[0])
     j = np.array(sols[pick][3]).reshape(2, 3).T
     return _finish(a[:, pick], w[:, pick], j[None], weight, y[None], r_bs, probe, pipe, g, iters[:, pick], conv[:, pick])
@@ -688,7 +704,6 @@ def _solve_lm(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter):
         _, _, ok = reading_and_jacobian(res.x[0], res.x[1], probe, pipe, g)
         sols.append((res.x[0], res.x[1], 2.0 * res.cost, bool(ok) and res.status > 0, res.nfev, res.jac))
     a, w, chi2, conv, nfev = (np.array([[v[i] for v in sols]]) for i in range(5))
-    conv = conv | (chi2 <= SIDE_CHI2)  # stopped early but fits within the noise
     pick = int(_select(a, w, chi2, conv, heading_hint, prior)[0])
     _, j_s, _ = reading_and_jacobian(a[0, pick], w[0, pick], probe, pipe, g)
     return _finish(a[:, pick], w[:, pick], j_s[None], weight, y[None], r_bs, probe, pipe, g, nfev[:, pick], conv[:, pick])

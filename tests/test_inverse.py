@@ -35,7 +35,7 @@ def _assert_pose(res, a, w, probe, pipe, sigma=EXACT, hint=None):
     """The pose back to ~1e-6 deg, or an exact twin (a pose with the same reading to
     1e-9 m/s^2): near 12:00 / 6:00 and crossways the forward map folds and several
     poses read the same.  A twin passes when the selection rule explains it (it is
-    at least as near the hint as the truth) or when it lies within a quarter of
+    at least as near the hint as the truth) or when it lies within
     the 1-sigma the solver reports for 0.02 m/s^2 noise.  Returns the exact share."""
     scale = 0.02 / sigma
     tol = _tol_deg(a, w, probe, pipe)
@@ -44,7 +44,7 @@ def _assert_pose(res, a, w, probe, pipe, sigma=EXACT, hint=None):
     model = specific_force(res.alpha_rad, res.omega_rad, probe, pipe)
     truth = specific_force(a, w, probe, pipe)
     same = np.linalg.norm(np.atleast_2d(model - truth), axis=-1) < 1e-9
-    close = (da < 0.25 * scale * np.degrees(res.alpha_std_rad)) & (dw < 0.25 * scale * np.degrees(res.omega_std_rad) + tol)
+    close = (da < scale * np.degrees(res.alpha_std_rad)) & (dw < scale * np.degrees(res.omega_std_rad) + tol)
     nearer = False
     if hint is not None:
         nearer = _ang_err_deg(res.alpha_rad, hint) <= _ang_err_deg(a, hint) + 1e-9

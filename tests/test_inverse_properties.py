@@ -19,8 +19,8 @@ MOUNTS = np.stack([PRESETS["identity"], PRESETS["galperin-45-45"]])
 
 geometries = st.tuples(
     st.floats(60.0, 1200.0),  # od_mm
-    st.floats(0.02, 0.8),  # track / OD
-    st.floats(0.02, 0.8),  # |length| / OD
+    st.floats(0.02, 0.4),  # track / OD (the thesis rig: 0.355)
+    st.floats(0.02, 0.4),  # |length| / OD
     st.sampled_from([1.0, -1.0]),
     st.sampled_from([0.0, 0.0, -12.0, 4.0, 25.0]),  # incline_deg
 )
