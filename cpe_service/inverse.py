@@ -3,26 +3,34 @@
 The thesis's Inverse Model (ch. 4) in the product's conventions
 (``CONVENTIONS.md``):
 
-1. **Analytical approximation** (thesis eqs 4.2-4.3, small-probe limit).  A
-   small probe reads ``g (sin a sin w, cos a sin w, cos w)`` on a level pipe,
-   so ``w = atan2(hypot(fx, fy), fz)`` and ``a = atan2(fx, fy)``.  On a pipe
-   inclined by ``i`` the reading turned back by the heading is
-   ``Rz(a) f_B = g (sin i, cos i sin w, cos i cos w)``, which gives
-   ``cos w = fz / (g cos i)`` and ``a = atan2(cos i sin w, sin i) - atan2(fy, fx)``
-   for either sign of ``sin w``.
+1. **Start points.**  The thesis's analytical approximation (eqs 4.2-4.3,
+   small-probe limit: a small probe reads ``g (sin a sin w, cos a sin w, cos w)``
+   on a level pipe, so ``w = atan2(hypot(fx, fy), fz)``, ``a = atan2(fx, fy)``;
+   on a pipe inclined by ``i``, ``Rz(a) f_B = g (sin i, cos i sin w, cos i cos w)``
+   gives ``cos w = fz / (g cos i)`` and ``a = atan2(cos i sin w, sin i) -
+   atan2(fy, fx)`` for either sign of ``sin w``) finds only two of the poses
+   that fit a reading.  A large probe on its pipe (the thesis rig, b = l =
+   180 mm on 507 mm OD) has up to six near 12:00 / 6:00 and crossways, and
+   from the approximation alone Gauss-Newton misses the true pose for ~11 %
+   of random poses.  So the primary starts come from an exact reduction to
+   one equation in the heading (:func:`_root_starts`), all of whose roots are
+   bracketed on a heading grid; the approximation is the fallback where the
+   grid finds none, and where roots may share a grid cell the hint's (or the
+   prior's) heading is a start too.
 2. **Refinement** on the exact forward model
    (:func:`cpe_service.geometry.reading_and_jacobian`, exact analytic
    Jacobian, never finite differences): a damped Gauss-Newton
-   (Levenberg-Marquardt) on the two unknowns, vectorized over readings and
-   start points (``method="gn"``, the default), or
-   ``scipy.optimize.least_squares(method="lm")`` with the same Jacobian mapped
-   through the mounts (``method="lm"``, one reading at a time).
+   (Levenberg-Marquardt) on the two unknowns, on Python floats for one
+   reading (``method="gn"``, the default), vectorized over readings and
+   start points for :func:`solve_batch` (``method="batch"`` for one), or
+   ``scipy.optimize.least_squares(method="lm")`` on the stacked sensor
+   residuals with the Jacobian mapped through the mounts (``method="lm"``).
 3. **Side of the pipe.**  On a level pipe (a, w) and (a + 180 deg, 360 deg - w)
-   give identical readings; at 12:00 and 6:00 also (-a, w).  Several start
-   points are refined (both signs of ``sin w`` and their mirror images
-   (-a, -w)); among the solutions whose chi-square is within
-   :data:`SIDE_CHI2` of the best, the one nearest the ``prior`` pose, or else
-   with the heading nearest ``heading_hint``, is returned.
+   give identical readings; at 12:00 and 6:00 also (-a, w); on an inclined
+   pipe the far-side solution still exists, just elsewhere.  Among the
+   converged solutions whose chi-square is within :data:`SIDE_CHI2` of the
+   best, the one nearest the ``prior`` pose, or else with the heading nearest
+   ``heading_hint``, is returned.
 
 Least squares over k sensors.  Sensor i reads ``y_i = R_i^T f_B`` (``R_i`` =
 R_BS), so ``sum_i |R_i^T f_B - y_i|^2 / s_i^2 = W |f_B - b|^2 + const`` with
