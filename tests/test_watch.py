@@ -109,6 +109,10 @@ def test_cpe_watch_once_and_count_against_a_live_service():
         assert two.returncode == 0, two.stderr
         assert two.stdout.count("CPE watch  probe watch-1") == 2
         assert "rate " in two.stdout and "device connected synthetic" in two.stdout
+        check = subprocess.run(cmd + ["--check"], cwd=REPO, capture_output=True, text=True, timeout=30)
+        assert check.returncode == 0 and check.stdout.startswith("watch-1: alive, device connected, omega")
+        other = subprocess.run(cmd + ["other", "--check", "--timeout", "0.5"], cwd=REPO, capture_output=True, text=True, timeout=30)
+        assert other.returncode == 1 and "other is not alive" in other.stderr
     nobody = subprocess.run(
         cmd + ["--once", "--timeout", "0.5"], cwd=REPO, capture_output=True, text=True, timeout=30
     )

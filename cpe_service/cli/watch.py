@@ -34,6 +34,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         help="with --once/--count: give up after S seconds without a pose (default 10)",
     )
     p.add_argument("--no-color", action="store_true", help="no ANSI colours")
+    p.add_argument(
+        "--check", action="store_true",
+        help="health check: exit 0 when the probe's daemon is alive (its liveliness token is up), 1 otherwise",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -56,6 +60,8 @@ def run(args: argparse.Namespace) -> int:
 
     view = WatchView(args.probe, upstream=upstream)
     with Client(config, connect=args.connect) as client:
+        if args.check:
+            return _check(client, args.probe, min(args.timeout, 5.0))
         client.subscribe(
             args.probe or "*",
             on_pose=view.on_pose,
@@ -89,3 +95,27 @@ def run(args: argparse.Namespace) -> int:
                 time.sleep(args.interval if tty else max(args.interval, 1.0))
         except KeyboardInterrupt:
             return 0
+
+
+def _check(client, probe: str | None, timeout: float) -> int:
+    """``--check``: one line about the daemon, exit 0 when it is alive."""
+    deadline = time.monotonic() + timeout
+    alive: list[str] = []
+    while time.monotonic() < deadline:
+        alive = client.probes(timeout=min(1.0, max(deadline - time.monotonic(), 0.1)))
+        if alive and (probe is None or probe in alive):
+            break
+        time.sleep(0.1)
+    target = probe or (alive[0] if alive else None)
+    if target is None or target not in alive:
+        print(f"cpe watch: {probe or 'no probe'} is not alive (no cpe/{probe or '*'}/alive token)", file=sys.stderr)
+        return 1
+    try:
+        st = client.state(target, timeout=2.0)
+    except TimeoutError as exc:
+        print(f"cpe watch: {target} is alive but does not answer state: {exc}", file=sys.stderr)
+        return 1
+    device = st.status.device.get("state", "?") if st.status else "?"
+    pose = f"omega {st.pose.omega_deg:.1f} deg, quality {st.pose.quality}" if st.pose else "no pose yet"
+    print(f"{target}: alive, device {device}, {pose}")
+    return 0

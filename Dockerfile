@@ -1,0 +1,41 @@
+# CPE daemon image: `cpe run` beside the probe, publishing over zenoh.
+#
+#   docker build -t cpe .
+#   docker run --rm -p 127.0.0.1:7447:7447 cpe                       # the simulated probe
+#   docker run --rm --device /dev/cpe-probe -p 127.0.0.1:7447:7447 \
+#       -v /etc/cpe:/etc/cpe:ro cpe --config /etc/cpe/cpe.toml --listen tcp/0.0.0.0:7447
+#   cpe watch                                                          # on the host
+#
+# Inside the container the daemon listens on all of the container's interfaces
+# (tcp/0.0.0.0:7447) so that the published port reaches it; the `-p 127.0.0.1:...`
+# mapping keeps it on the host's loopback.  See docs/deployment.md.
+FROM python:3.11-slim
+
+ENV PYTHONDONTWRITEBYTECODE=1 \
+    PYTHONUNBUFFERED=1 \
+    PIP_NO_CACHE_DIR=1 \
+    PIP_DISABLE_PIP_VERSION_CHECK=1 \
+    MALLOC_ARENA_MAX=2
+
+# A system user in the dialout group, so it can open /dev/ttyACM* passed with --device.
+RUN groupadd --system cpe \
+ && useradd --system --gid cpe --groups dialout --home-dir /var/lib/cpe --create-home --shell /usr/sbin/nologin cpe
+
+WORKDIR /src
+COPY pyproject.toml README.md ./
+COPY cpe_service ./cpe_service
+COPY drivers ./drivers
+COPY sim ./sim
+RUN pip install . && rm -rf /src
+COPY docs/cpe.example.toml /etc/cpe/cpe.example.toml
+
+USER cpe
+WORKDIR /var/lib/cpe
+EXPOSE 7447/tcp
+
+# Healthy while the daemon's liveliness token is up and it answers its state query.
+HEALTHCHECK --interval=30s --timeout=10s --start-period=20s --retries=3 \
+  CMD ["cpe", "watch", "--check", "--timeout", "5", "--connect", "tcp/127.0.0.1:7447"]
+
+ENTRYPOINT ["cpe", "run"]
+CMD ["--listen", "tcp/0.0.0.0:7447"]
