@@ -441,7 +441,12 @@ class Estimator:
             log.debug("acquisition failed at t=%.3f s: %s", t_s, exc)
             return False
         init_std = float(self.p["acquire_std_deg"]) * DEG
-        self.filter.initialize(omega, alpha, cov + np.eye(2) * init_std**2, rate_std=0.3)
+        p0 = cov + np.eye(2) * init_std**2
+        # the sigma points must stay on one side of the ambiguities (at 12:00 the
+        # heading's mirror reads the same): at most 20 deg of spread
+        cap = (20.0 * DEG) ** 2
+        sc = np.sqrt(np.minimum(1.0, cap / np.diag(p0)))
+        self.filter.initialize(omega, alpha, p0 * np.outer(sc, sc), rate_std=0.3)
         was = self.mode
         self.mode = "on"
         self._carrier = None

@@ -365,12 +365,13 @@ def bias_floor(
     accelerometer offset of ``bias_std`` (m/s^2) per axis of each sensor
     (mounts: R_BS of the sensors used) leaves at the pose (omega, alpha) rad.
 
-    Linear part: ``bias_std^2 (J^T J)^-1`` with J the stacked Jacobian.  Where
-    an angle is seen only to second order (the heading of a long probe at
-    12:00, where the contacts' pitch is extremal) the linear value is far too
-    small, so each angle's variance is at least ``delta^2`` with ``delta`` the
-    smallest change of that angle that moves the stacked reading by
-    ``bias_std`` (which is the linear value when the model is linear).
+    Linear model: ``bias_std^2 (J^T J)^-1`` with J the stacked Jacobian.  It
+    fails where an angle is seen only to second order (the heading of a long
+    probe at 12:00, where the contacts' pitch is extremal: J = 0 there), so
+    each angle's standard deviation is ``delta`` -- the smallest change of
+    that angle that moves the stacked reading by ``bias_std``, which equals
+    the linear value for a linear model -- times the linear model's variance
+    inflation from the other angle's correlation.
     """
     d = _DELTAS
     n = d.size
@@ -403,7 +404,11 @@ def bias_floor(
             # interpolate between the last delta below and the first above
             f = (bias_std - reach[j - 1]) / max(reach[j] - reach[j - 1], 1e-300)
             delta = float(d[j - 1] + f * (d[j] - d[j - 1]))
-        out[i, i] = max(out[i, i], min(delta, math.pi) ** 2)
+        # delta is the error with the other angle held; the linear covariance
+        # says how much the other angle's freedom inflates it (>= 1)
+        cond = bias_std**2 / jj[i, i]
+        vif = max(1.0, min(cov[i, i] / cond, 4.0)) if jj[i, i] > 1e-9 else 1.0
+        out[i, i] = min(delta, math.pi) ** 2 * vif
     # keep the linear correlation coefficient
     rho = cov[0, 1] / math.sqrt(cov[0, 0] * cov[1, 1])
     out[0, 1] = out[1, 0] = rho * math.sqrt(out[0, 0] * out[1, 1])
