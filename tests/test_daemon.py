@@ -287,3 +287,33 @@ def test_no_device_runs_the_simulated_probe_and_says_so(tmp_path):
         stop(daemon, signal.SIGKILL)
         daemon.stdout.close()
         daemon.stderr.close()
+
+
+def test_daemon_and_subscribers_in_client_mode_through_a_router():
+    """Multi-machine layout on one host: a router (a Python session in router mode), the
+    daemon in client mode connected to it, a subscriber connected only to the router."""
+    from cpe_service.client import Client
+
+    router_port, daemon_port = free_port(), free_port()
+    router = spawn([sys.executable, "examples/zenoh_router.py", "--listen", f"tcp/127.0.0.1:{router_port}"])
+    daemon = None
+    try:
+        assert "zenoh router" in router.stdout.readline()
+        daemon = spawn([
+            sys.executable, "-m", "cpe_service", "run", "--probe-id", "routed",
+            "--set", 'zenoh.mode="client"', "--connect", f"tcp/127.0.0.1:{router_port}",
+            "--listen", f"tcp/127.0.0.1:{daemon_port}",
+        ])
+        with Client({"mode": "client", "connect": [f"tcp/127.0.0.1:{router_port}"]}) as client:
+            poses = []
+            client.subscribe("routed", on_pose=poses.append)
+            assert wait_until(lambda: len(poses) > 30, 15.0), daemon.stderr.read() if daemon.poll() is not None else ""
+            assert client.control("routed", "reset_coverage") == {}
+            assert "routed" in client.probes()
+        assert stop(daemon, signal.SIGTERM) < 1.0 and daemon.returncode == 0
+    finally:
+        for p in (daemon, router):
+            if p is not None:
+                stop(p, signal.SIGKILL)
+                p.stdout.close()
+                p.stderr.close()
