@@ -213,6 +213,7 @@ def _gauss_newton(
     pipe: Pipe,
     g: float,
     max_iter: np.ndarray,
+    per_row: int = 1,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Damped Gauss-Newton (Levenberg-Marquardt) on |f_B(a, w) - target|^2, vectorized.
 
@@ -221,7 +222,8 @@ def _gauss_newton(
     that have stopped leave the working set.
 
     Args:
-        alpha, omega: start points (M,) rad; target (M, 3) m/s^2; used (M,)
+        alpha, omega: start points (M,) rad; target (M / per_row, 3) m/s^2
+            (start m refines towards target row m // per_row); used (M,)
             bool: the start points to refine (the others are left alone);
             max_iter (M,) iterations allowed per start.
     Returns:
@@ -245,7 +247,8 @@ def _gauss_newton(
 
     idx = np.flatnonzero(used)
     a, w = out_a[idx], out_w[idx]
-    bx, by, bz = target[idx, 0], target[idx, 1], target[idx, 2]
+    rows = idx // per_row
+    bx, by, bz = target[rows, 0], target[rows, 1], target[rows, 2]
     jac, rx, ry, rz, cost, valid = evaluate(a, w, bx, by, bz)
     out_cost[idx] = cost
     keep = valid
@@ -359,7 +362,7 @@ MAX_ROOTS = 12
 GRID_PHASE = 0.381966011250105
 """Offset of the heading grid, in steps (golden section)."""
 
-ROOT_NEWTON = 3
+ROOT_NEWTON = 2
 """Safeguarded Newton steps on each bracketed root of the 1-D reduction."""
 
 EDGE_ROOT = 0.5
@@ -584,10 +587,15 @@ def _solve_arrays(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter):
     n = y.shape[0]
     target, weight = _body_target(y, r_bs, s)
     a0, w0, used = _starts(target, probe, pipe, g, heading_hint, prior, ROOT_NEWTON)
+    caps = _iteration_caps(a0.shape[-1], max_iter)
+    # drop the start columns no reading uses
+    cols = np.flatnonzero(np.any(used, 0))
+    a0, w0, used, caps = a0[:, cols], w0[:, cols], used[:, cols], caps[cols]
     n_s = a0.shape[-1]
-    tgt = np.repeat(target, n_s, axis=0)
-    caps = np.tile(_iteration_caps(n_s, max_iter), n)
-    a, w, cost, jac, iters, conv = _gauss_newton(a0.reshape(-1), w0.reshape(-1), tgt, used.reshape(-1), probe, pipe, g, caps)
+    caps = np.tile(caps, n)
+    a, w, cost, jac, iters, conv = _gauss_newton(
+        a0.reshape(-1), w0.reshape(-1), target, used.reshape(-1), probe, pipe, g, caps, n_s
+    )
     shape = (n, n_s)
     a, w, cost, iters, conv = (v.reshape(shape) for v in (a, w, cost, iters, conv))
     jac = jac.reshape(shape + (3, 2))
