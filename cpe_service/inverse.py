@@ -82,7 +82,11 @@ MAX_ITER = 200
 SIDE_ITER = 40
 """Iterations for the starts that are not bracketed roots (the hint's heading,
 the prior, the analytical approximation)."""
-EXACT_FIT = 1e-12
+FOLD_RATIO = 0.05
+"""A solution where the Jacobian's singular values differ by more than 1/FOLD_RATIO
+lies near a fold: twins are close, and the hint's starts are refined to MAX_ITER."""
+
+EXACT_FIT = 1e-13
 """A residual below this fraction of g is an exact fit: the iteration stops."""
 
 STEP_TOL = 1e-10
@@ -487,7 +491,7 @@ def _root_starts(
 
 
 def _starts(
-    target: np.ndarray, probe: Probe, pipe: Pipe, g: float, heading_hint, prior, newton: int = 3
+    target: np.ndarray, probe: Probe, pipe: Pipe, g: float, heading_hint, prior, newton: int = 3, force_hint=False
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Start points (N, S) rad and which are used, for body-frame targets (N, 3).
 
@@ -513,7 +517,7 @@ def _starts(
         # where solutions may cluster within a grid step, start at the hint too
         pa = np.broadcast_to(np.asarray(heading_hint, dtype=float).reshape(-1, 1), a_apx.shape)
         pw = w_apx
-        parts_u.append(np.broadcast_to(clustered[:, None], a_apx.shape))
+        parts_u.append(np.broadcast_to((clustered | force_hint)[:, None], a_apx.shape))
     parts_a.append(pa)
     parts_w.append(pw)
     a0 = np.concatenate(parts_a, -1)
@@ -574,20 +578,35 @@ def _prepare(readings, mounts, sigma, g: float, k_axis: int):
     return y, r_bs, s, mag, bad_mag
 
 
-def _iteration_caps(n_s: int, max_iter: int) -> np.ndarray:
+def _iteration_caps(n_s: int, max_iter: int, side_iter: int = SIDE_ITER) -> np.ndarray:
     """Iterations allowed per start column: the bracketed roots get ``max_iter``
-    (slow, linear convergence at folds), the other starts :data:`SIDE_ITER`."""
-    caps = np.full(n_s, min(max_iter, SIDE_ITER))
+    (slow, linear convergence at folds), the other starts ``side_iter``."""
+    caps = np.full(n_s, min(max_iter, side_iter))
     caps[2 : 2 + MAX_ROOTS] = max_iter
     return caps
 
 
-def _solve_arrays(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter):
-    """Core over N readings y (N, k, 3): returns chosen (alpha, omega, cov, residual, iters, conv)."""
+def _folded(jac: np.ndarray) -> np.ndarray:
+    """(N,) bool: J (N, 3, 2) nearly loses rank (a fold of the forward map: twins nearby)."""
+    jtj = np.einsum("nia,nib->nab", jac, jac)
+    tr = jtj[:, 0, 0] + jtj[:, 1, 1]
+    det = jtj[:, 0, 0] * jtj[:, 1, 1] - jtj[:, 0, 1] ** 2
+    # lambda_min / lambda_max of J^T J below FOLD_RATIO^2 (det/tr^2 ~ lambda_min/lambda_max)
+    return det < (FOLD_RATIO**2) * tr * tr
+
+
+def _solve_arrays(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter, force_hint=None):
+    """Core over N readings y (N, k, 3): returns chosen (alpha, omega, cov, residual, iters, conv).
+
+    Readings whose chosen pose lies at a fold are solved again with the
+    hint's starts refined to ``max_iter`` (``force_hint``)."""
     n = y.shape[0]
     target, weight = _body_target(y, r_bs, s)
-    a0, w0, used = _starts(target, probe, pipe, g, heading_hint, prior, ROOT_NEWTON)
-    caps = _iteration_caps(a0.shape[-1], max_iter)
+    second = force_hint is not None
+    a0, w0, used = _starts(
+        target, probe, pipe, g, heading_hint, prior, ROOT_NEWTON, force_hint if second else False
+    )
+    caps = _iteration_caps(a0.shape[-1], max_iter, max_iter if second else SIDE_ITER)
     # drop the start columns no reading uses
     cols = np.flatnonzero(np.any(used, 0))
     a0, w0, used, caps = a0[:, cols], w0[:, cols], used[:, cols], caps[cols]
@@ -602,21 +621,34 @@ def _solve_arrays(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter):
     chi2 = weight * cost
     pick = _select(a, w, chi2, conv, heading_hint, prior)
     rows = np.arange(n)
-    return _finish(a[rows, pick], w[rows, pick], jac[rows, pick], weight, y, r_bs, probe, pipe, g, iters[rows, pick], conv[rows, pick])
+    out = _finish(a[rows, pick], w[rows, pick], jac[rows, pick], weight, y, r_bs, probe, pipe, g, iters[rows, pick], conv[rows, pick])
+    if second or prior is not None:
+        return out
+    fold = np.flatnonzero(_folded(jac[rows, pick]))
+    if fold.size:
+        hint = np.broadcast_to(np.asarray(heading_hint, dtype=float).reshape(-1, 1), (n, 1))[fold]
+        again = _solve_arrays(y[fold], r_bs, s, probe, pipe, g, hint, None, max_iter, np.ones(fold.size, bool))
+        for full, part in zip(out, again):
+            full[fold] = part
+    return out
 
 
-def _solve_point(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter):
-    """One reading y (k, 3): multi-start scalar Gauss-Newton, the side selection, the covariance."""
+def _solve_point(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter, force_hint=False):
+    """One reading y (k, 3): multi-start scalar Gauss-Newton, the side selection, the covariance.
+
+    A pose at a fold is solved again with the hint's starts refined to ``max_iter``."""
     target, weight = _body_target(y, r_bs, s)
-    a0, w0, used = _starts(target[None], probe, pipe, g, heading_hint, prior, newton=0)
+    a0, w0, used = _starts(target[None], probe, pipe, g, heading_hint, prior, 0, force_hint)
     consts = _kernel_constants(probe, pipe, g)
     b = (float(target[0]), float(target[1]), float(target[2]))
-    caps = _iteration_caps(a0.shape[-1], max_iter)[np.flatnonzero(used[0])]
+    caps = _iteration_caps(a0.shape[-1], max_iter, max_iter if force_hint else SIDE_ITER)[np.flatnonzero(used[0])]
     sols = [_gn_point(float(a), float(w), b, consts, g, int(c)) for a, w, c in zip(a0[used], w0[used], caps)]
     a, w, cost, iters, conv = (np.array([[v[i] for v in sols]]) for i in (0, 1, 2, 4, 5))
     pick = int(_select(a, w, weight * cost, conv, heading_hint, prior)[0])
-    j = np.array(sols[pick][3]).reshape(2, 3).T
-    return _finish(a[:, pick], w[:, pick], j[None], weight, y[None], r_bs, probe, pipe, g, iters[:, pick], conv[:, pick])
+    j = np.array(sols[pick][3]).reshape(2, 3).T[None]
+    if not force_hint and prior is None and _folded(j)[0]:
+        return _solve_point(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter, True)
+    return _finish(a[:, pick], w[:, pick], j, weight, y[None], r_bs, probe, pipe, g, iters[:, pick], conv[:, pick])
 
 
 def _finish(a, w, jac, weight, y, r_bs, probe, pipe, g, iters, conv):
