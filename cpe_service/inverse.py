@@ -774,6 +774,7 @@ def solve_batch(
     Args:
         readings: (N, 3) one sensor or (N, k, 3) k sensors, m/s^2 in the
             sensors' frames.
+        heading_hint: rad, a scalar or one per reading (N,).
         prior: (alpha (N,), omega (N,)) rad, or None.
         strict: raise EstimationError if any reading is unusable; otherwise
             such rows come back with ``ok`` False (their values finite but
@@ -790,6 +791,11 @@ def solve_batch(
     y, r_bs, s, mag, bad_mag = _prepare(y, mounts, sigma, g, 1)
     if prior is not None:
         prior = (np.asarray(prior[0], dtype=float)[:, None], np.asarray(prior[1], dtype=float)[:, None])
+    hint = np.asarray(heading_hint, dtype=float)
+    heading_hint = hint.reshape(-1, 1) if hint.ndim else float(hint)
+    if y.shape[0] == 0:
+        empty = np.zeros(0)
+        return InverseResult(empty, empty, np.zeros((0, 2, 2)), empty, np.zeros(0, dtype=int), np.zeros(0, dtype=bool))
     a, w, cov, resid, it, conv = _solve_arrays(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter)
     ok = conv & ~bad_mag
     if strict and not np.all(ok):

@@ -219,3 +219,17 @@ def test_geometry_error_for_partially_impossible_probe_is_not_raised_when_it_can
     assert _ang_err_deg(res.alpha_rad, a) < 1e-6 and _ang_err_deg(res.omega_rad, w) < 1e-6
     with pytest.raises(GeometryError, match="at any heading"):
         inverse.solve_batch(np.array([[0, 0, 9.8]]), Probe.from_mm(300.0, 400.0), Pipe.from_mm(100.0))
+
+
+def test_batch_per_row_hint_and_empty():
+    pipe = Pipe.from_mm(507.0)
+    a = np.array([0.3, 2.5, -1.0])
+    w = np.array([1.0, 2.0, 4.0])
+    f = specific_force(a, w, RIG, pipe)
+    same = inverse.solve_batch(f, RIG, pipe, heading_hint=a, sigma=EXACT)
+    assert np.max(_ang_err_deg(same.alpha_rad, a)) < 1e-6
+    other = inverse.solve_batch(f, RIG, pipe, heading_hint=a + np.pi, sigma=EXACT)
+    assert np.max(_ang_err_deg(other.alpha_rad, a + np.pi)) < 1e-6
+    assert np.max(_ang_err_deg(other.omega_rad, -w)) < 1e-6
+    empty = inverse.solve_batch(np.zeros((0, 3)), RIG, pipe)
+    assert empty.alpha_rad.shape == (0,) and empty.cov.shape == (0, 2, 2)
