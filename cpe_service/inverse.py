@@ -419,6 +419,7 @@ def _root_starts(
     q, p = unit[:, 0], unit[:, 2]
     ca, sa = np.cos(grid), np.sin(grid)
     m0 = np.stack([p * ca, -sa, -q * ca])  # (3, G): h + |b| sin i = b @ m0
+    m0_ext = np.concatenate([m0[:, -1:], m0, m0[:, :1]], axis=1)
     ok = valid & np.roll(valid, -1)
     edge = valid & ~(np.roll(valid, -1) & np.roll(valid, 1))
     si = np.sin(pipe.incline_rad)
@@ -430,14 +431,19 @@ def _root_starts(
     for lo in range(0, n, ROOT_CHUNK):
         b = target[lo : lo + ROOT_CHUNK]
         norm = np.sqrt(np.einsum("ni,ni->n", b, b))[:, None]
-        h = b @ m0 - norm * si
-        h_next = np.roll(h, -1, axis=-1)
-        cross = ok & ((h == 0.0) | (h * h_next < 0.0))
-        mag = np.abs(h)
-        h_prev = np.roll(h, 1, axis=-1)
+        # h on the grid with one wrapped column each side: h_prev, h, h_next are views
+        h_ext = b @ m0_ext
+        if si != 0.0:
+            h_ext -= norm * si
+        h_prev, h, h_next = h_ext[:, :-2], h_ext[:, 1:-1], h_ext[:, 2:]
+        m_ext = np.abs(h_ext)
+        mag = m_ext[:, 1:-1]
+        sign_change = h_ext[:, :-1] * h_ext[:, 1:] < 0.0  # cell [j, j+1] of the extended grid
+        cross = ok & ((h == 0.0) | sign_change[:, 1:])
+        small = ok & (mag < NEAR_ROOT * norm)
         # local extrema of h near zero: double roots or two roots in one cell
-        dip = ok & (mag < NEAR_ROOT * norm) & ((h_prev - h) * (h_next - h) > 0.0)
-        near = ok & (mag < NEAR_ROOT * norm) & (mag <= np.abs(h_prev)) & (mag <= np.abs(h_next))
+        dip = small & ((h_prev - h) * (h_next - h) > 0.0)
+        near = small & (mag <= m_ext[:, :-2]) & (mag <= m_ext[:, 2:])
         near &= ~(cross | np.roll(cross, 1, axis=-1))
         # a solution next to a heading where the probe cannot rest is not bracketed
         near |= edge & (mag < EDGE_ROOT * norm)
