@@ -43,7 +43,8 @@ _log = logging.getLogger("cpe.daemon")
 READ_TIMEOUT_S = 0.02  # the longest the loop waits for bytes: bounds command and stop latency
 STATUS_PERIOD_S = 1.0
 COMMAND_TIMEOUT_S = 3.0
-FEED_INTERVAL_S = 0.004  # coalesce device reads: adds at most this to the latency, saves CPU at 2 x 1600 Hz
+FEED_RETRY_S = 0.002  # a feed without a pose is retried this much later (see Daemon._schedule_feed)
+FEED_LEAD_S = 0.001  # after a pose, the next feed is due this much before a filter period has passed
 RESTART_AFTER_S = 0.3  # bytes without poses after a seq backstep: the device restarted
 
 
@@ -129,7 +130,8 @@ class Daemon:
         self._started = time.monotonic()
         self._was_connected = False
         self._last_pose_at = 0.0
-        self._last_feed = 0.0
+        self._next_feed = 0.0
+        self._period_s = 1.0 / float(config["estimator"]["rate_hz"])
         self._backsteps = 0
         self._backstep_at: float | None = None
         self._seq_offset = 0
@@ -286,24 +288,36 @@ class Daemon:
 
     # ------------------------------------------------------------------ the loop
 
-    def _handle_bytes(self, data: bytes, now: float) -> None:
+    def _schedule_feed(self, produced: bool, now: float) -> None:
+        """When to feed the engine next.  A pose comes once per filter period (1/rate_hz),
+        when the packet that completes its update arrives.  After a feed that gave a pose
+        the next is due a little less than a period later; a feed that gave none is
+        retried ``FEED_RETRY_S`` later.  The feed times lock onto the updates: the added
+        latency converges to within ``FEED_RETRY_S`` and most feeds produce a pose."""
+        if produced:
+            self._next_feed = now + self._period_s - FEED_LEAD_S
+        else:
+            self._next_feed = now + FEED_RETRY_S
+
+    def _handle_bytes(self, data: bytes, now: float) -> bool:
+        """Record, publish raw, process; True when poses came out."""
         self.counters["bytes"] += len(data)
         self.counters["chunks"] += 1
         self._rates["bytes"].add(len(data), now)
         if self._record is not None:
             self._record.write(data)  # fsync'd at least every second
         self._publisher.publish_raw(data)
-        self._process(data, now)
+        return self._process(data, now)
 
-    def _process(self, data: bytes, now: float) -> None:
-        """Feed the engine and publish what it produces."""
+    def _process(self, data: bytes, now: float) -> bool:
+        """Feed the engine and publish what it produces; True when poses came out."""
         try:
             out = self._engine.feed(data)
         except (CPEError, ValueError, ArithmeticError, IndexError) as exc:
             # One bad chunk must not stop the daemon: the decoder resynchronises on the next frame.
             self.counters["engine_errors"] += 1
             self._log.error("engine_error", error=repr(exc), bytes=len(data))
-            return
+            return False
         if self._seq_offset or self._t_offset:
             for rec in out.poses:
                 rec["seq"] += self._seq_offset
@@ -323,6 +337,7 @@ class Daemon:
         if out.coverage_changed:
             self._coverage_pending = True
         self._watch_for_restart(data, bool(out.poses), now)
+        return bool(out.poses)
 
     def _watch_for_restart(self, data: bytes, had_poses: bool, now: float) -> None:
         """A device whose clock restarted (power cycle, firmware reset, a replay started
@@ -481,14 +496,15 @@ class Daemon:
             self._drain_commands()
             data = self._device.read(READ_TIMEOUT_S)  # never raises: the reader reconnects
             if data:
-                # Feed the engine at most every FEED_INTERVAL_S: each feed has a fixed cost, and a
-                # fast device delivers a few packets per read.  A first burst after a pause goes at once.
-                wait = self._last_feed + FEED_INTERVAL_S - time.monotonic()
+                # Each engine feed has a fixed cost and a fast device delivers a few packets per
+                # read, so bytes are held until the next feed is due (see _schedule_feed).
+                wait = self._next_feed - time.monotonic()
                 if wait > 0:
                     self._stop.wait(wait)
                     data += self._device.read(0)
-                self._last_feed = time.monotonic()
-                self._handle_bytes(data, self._last_feed)
+                now = time.monotonic()
+                produced = self._handle_bytes(data, now)
+                self._schedule_feed(produced, now)
             elif self._device.eof:
                 if not eof_logged:
                     _log.warning(logfmt("capture_finished", url=self.url, bytes=self.counters["bytes"]))
