@@ -82,7 +82,7 @@ MAX_ITER = 200
 SIDE_ITER = 40
 """Iterations for the starts that are not bracketed roots (the hint's heading,
 the prior, the analytical approximation)."""
-FOLD_RATIO = 0.05
+FOLD_RATIO = 0.02
 """A solution where the Jacobian's singular values differ by more than 1/FOLD_RATIO
 lies near a fold: twins are close, and the hint's starts are refined to MAX_ITER."""
 
