@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import pytest
 
-from cpe_service.geometry import STANDARD_GRAVITY, Pipe, Probe, body_rotation, rot_z
+from cpe_service.geometry import STANDARD_GRAVITY, Pipe, Probe, body_rotation, contacts, rot_z
 from cpe_service.mounts import PRESETS
 from drivers import protocol as proto
 
@@ -41,9 +41,23 @@ def config_tree(**probe_over) -> dict:
     }
 
 
-def on_pipe(alpha: Callable, omega: Callable, probe: Probe = PROBE, pipe: Pipe = PIPE) -> Callable:
-    """R_PB(t) of a probe resting on the pipe at (alpha(t), omega(t)) rad."""
-    return lambda t: body_rotation(alpha(t), omega(t), probe, pipe)
+class OnPipe:
+    """A probe resting on the pipe at (alpha(t), omega(t)) rad: ``self(t)`` is
+    R_PB (N, 3, 3), :meth:`position` the point M in P (N, 3) (m)."""
+
+    def __init__(self, alpha: Callable, omega: Callable, probe: Probe = PROBE, pipe: Pipe = PIPE) -> None:
+        self.alpha, self.omega, self.probe, self.pipe = alpha, omega, probe, pipe
+
+    def __call__(self, t):
+        return body_rotation(self.alpha(t), self.omega(t), self.probe, self.pipe)
+
+    def position(self, t):
+        return contacts(self.alpha(t), self.omega(t), self.probe, self.pipe).m
+
+
+def on_pipe(alpha: Callable, omega: Callable, probe: Probe = PROBE, pipe: Pipe = PIPE) -> OnPipe:
+    """R_PB(t) (and M(t)) of a probe resting on the pipe at (alpha(t), omega(t)) rad."""
+    return OnPipe(alpha, omega, probe, pipe)
 
 
 def smoothstep(t, t0: float, t1: float):
@@ -55,13 +69,13 @@ def smoothstep(t, t0: float, t1: float):
 @dataclass
 class StreamSpec:
     duration_s: float
-    rotation: Callable  # t (N,) -> R_PB (N, 3, 3)
+    rotation: Callable  # t (N,) -> R_PB (N, 3, 3); with .position(t) -> M (N, 3) m: kinematic accel included
     odr_hz: float = 200.0
     pipe_true: Pipe = PIPE
-    accel_noise_mps2: float = 0.0
-    gyro_noise_dps: float = 0.0
+    accel_noise_mps2: float = 0.015  # BMX160 at 200 Hz: ~180 ug/sqrt(Hz)
+    gyro_noise_dps: float = 0.07
     gyro_bias_dps: dict = field(default_factory=dict)  # sensor -> (3,) sensor frame
-    accel_extra: Callable | None = None  # (t (N,), sensor) -> (N, 3) m/s^2 added, sensor frame
+    accel_extra: Callable | None = None  # noqa: E501  # (t (N,), sensor) -> (N, 3) m/s^2 added, sensor frame
     events: list = field(default_factory=list)  # (t_s, code, value)
     axial_m: Callable | None = None  # t -> X of M (m) for channel 0
     wheels_m: Callable | None = None  # t -> (left (N,), right (N,)) distances (m)
@@ -98,7 +112,14 @@ def build_stream(spec: StreamSpec) -> bytes:
             a, b = spec.silent[s]
             t = t[(t < a) | (t >= b)]
         r = spec.rotation(t)
-        f_b = np.einsum("nji,j->ni", r, f_p)
+        # specific force = R^T (a - g_P): at rest -g_P, moving also the point's acceleration
+        f_pp = np.broadcast_to(f_p, (t.size, 3))
+        position = getattr(spec.rotation, "position", None)
+        if position is not None:
+            h = 1e-3
+            acc_p = (position(t + h) - 2.0 * position(t) + position(t - h)) / (h * h)
+            f_pp = f_pp + acc_p
+        f_b = np.einsum("nji,nj->ni", r, f_pp)
         w_b = body_rate(spec.rotation, t)
         m = MOUNTS[s]
         f_s = f_b @ m + rng.normal(0.0, spec.accel_noise_mps2, f_b.shape) if spec.accel_noise_mps2 else f_b @ m
@@ -109,8 +130,8 @@ def build_stream(spec: StreamSpec) -> bytes:
             w_s = w_s + np.radians(spec.gyro_bias_dps[s])
         if spec.gyro_noise_dps:
             w_s = w_s + rng.normal(0.0, math.radians(spec.gyro_noise_dps), w_s.shape)
-        acc = np.round(f_s / STANDARD_GRAVITY * lsb_g).astype(np.int64)
-        gyr = np.round(np.degrees(w_s) * lsb_dps).astype(np.int64)
+        acc = np.clip(np.round(f_s / STANDARD_GRAVITY * lsb_g), -32768, 32767).astype(np.int64)
+        gyr = np.clip(np.round(np.degrees(w_s) * lsb_dps), -32768, 32767).astype(np.int64)
         flags = np.full(t.size, proto.FLAG_ACCEL_VALID | proto.FLAG_GYRO_VALID)
         sat = np.any((acc >= 32767) | (acc <= -32768), axis=1)
         flags[sat] |= proto.FLAG_ACCEL_SATURATED
@@ -167,7 +188,8 @@ def build_stream(spec: StreamSpec) -> bytes:
 
 def test_stream_decodes_to_the_model_readings():
     alpha, omega = 20 * DEG, 70 * DEG
-    spec = StreamSpec(0.5, on_pipe(lambda t: np.full_like(t, alpha), lambda t: np.full_like(t, omega)))
+    spec = StreamSpec(0.5, on_pipe(lambda t: np.full_like(t, alpha), lambda t: np.full_like(t, omega)),
+                      accel_noise_mps2=0.0, gyro_noise_dps=0.0)
     recs = proto.Decoder().feed(build_stream(spec))
     imu = [r for r in recs if isinstance(r, proto.ImuSample)]
     assert {r.sensor for r in imu} == {0, 1}

@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from ..errors import EstimationError
-from ..geometry import Pipe, Probe
+from ..geometry import Pipe, Probe, reading_and_jacobian
 from .ukf import bias_floor
 
 
@@ -103,7 +103,7 @@ class Acquirer:
         y = np.stack([readings[s] for s in sensors])
         mounts = np.stack([self.mounts[s] for s in sensors])
         if carried is None:
-            res = solve(y, self.probe, self.pipe, mounts, heading_hint=self.heading_hint, g=self.g, sigma=sigma)
+            res = self._nearest_hint(solve, y, mounts, sigma)
         else:
             a_c, w_c = pose_from_rotation(carried)
             res = solve(y, self.probe, self.pipe, mounts, heading_hint=a_c, prior=(a_c, w_c), g=self.g, sigma=sigma)
@@ -124,6 +124,71 @@ class Acquirer:
             cov[1, 1] = (1.0 - gain) * p_i
             cov[0, 1] = cov[1, 0] = (1.0 - gain) * float(cov[0, 1])
         return omega, alpha, cov, float(res.residual)
+
+
+    def _nearest_hint(self, solve, y: np.ndarray, mounts: np.ndarray, sigma: float):
+        """The solution with the heading nearest the hint among those that fit as
+        well as the best.
+
+        Near 12:00 and 6:00 a whole family of poses reads the same: for a probe
+        whose contacts pitch it, even (alpha = 0, omega = 180) and (-90, 169.6).
+        Besides the inverse's own pick, the pose is fitted with the heading held
+        at the hint (then freed with strong damping), and the hint's pose wins if
+        it fits as well (chi-square within 9).
+        """
+        hint = self.heading_hint
+        best = solve(y, self.probe, self.pipe, mounts, heading_hint=hint, g=self.g, sigma=sigma)
+        chi_best = (float(best.residual) / sigma) ** 2
+        if abs(math.atan2(math.sin(best.alpha_rad - hint), math.cos(best.alpha_rad - hint))) < math.radians(1.0):
+            return best
+        body = np.mean(np.einsum("kij,kj->ki", mounts, y), axis=0)
+        w0 = math.atan2(math.hypot(body[0], body[1]), body[2])
+        for start in (w0, -w0):
+            fit = _fit_near(y, mounts, self.probe, self.pipe, self.g, hint, start)
+            if fit is None:
+                continue
+            a, w, resid = fit
+            if (resid / sigma) ** 2 <= chi_best + 9.0:
+                return best._replace(alpha_rad=a, omega_rad=w % (2 * math.pi), residual=resid)
+        return best
+
+
+def _fit_near(y, mounts, probe, pipe, g, alpha0: float, omega0: float, iterations: int = 12):
+    """Least squares of the stacked readings from (alpha0, omega0): omega alone
+    with alpha held, then both with a damping that keeps alpha near alpha0
+    where the readings hardly see it.  (alpha, omega, residual norm) or None."""
+    a, w = alpha0, omega0
+
+    def resid_jac(a, w):
+        f_b, jac, ok = reading_and_jacobian(a, w, probe, pipe, g)
+        if not bool(ok):
+            return None
+        r = np.concatenate([f_b @ m - yy for m, yy in zip(mounts, y)])
+        j = np.concatenate([m.T @ jac for m in mounts])  # columns d/dalpha, d/domega
+        return r, j
+
+    for _ in range(iterations):  # omega alone
+        rj = resid_jac(a, w)
+        if rj is None:
+            return None
+        r, j = rj
+        jw = j[:, 1]
+        w -= float(jw @ r) / max(float(jw @ jw), 1e-12)
+    for _ in range(iterations):  # both, damped
+        rj = resid_jac(a, w)
+        if rj is None:
+            return None
+        r, j = rj
+        jtj = j.T @ j
+        lam = 1e-2 * float(np.trace(jtj))
+        step = np.linalg.solve(jtj + lam * np.eye(2), j.T @ r)
+        a -= float(step[0])
+        w -= float(step[1])
+    rj = resid_jac(a, w)
+    if rj is None:
+        return None
+    a = math.atan2(math.sin(a), math.cos(a))
+    return a, w, float(np.linalg.norm(rj[0]))
 
 
 def pose_from_rotation(r_pb: np.ndarray) -> tuple[float, float]:

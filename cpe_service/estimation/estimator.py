@@ -48,7 +48,7 @@ from ..config import Config
 from ..errors import ConfigurationError, EstimationError, GeometryError
 from ..geometry import Pipe, Probe, body_rotation, reading_and_jacobian
 from ..records import make_event, make_pose
-from .acquisition import Acquirer, OrientationCarrier
+from .acquisition import Acquirer, OrientationCarrier, rotation_angle
 from .averaging import Averager, Bins
 from .encoders import EncoderTracker
 from .incline import InclineEstimator
@@ -148,6 +148,7 @@ class Estimator:
         self._jitter = 0.0  # recent per-axis variance of bin-to-bin accel changes, (m/s^2)^2
         self._z_prev: dict[int, np.ndarray] = {}
         self._mag_ema = 0.0  # |f| - g smoothed over 0.1 s, m/s^2
+        self._still_ema: dict[int, np.ndarray] = {}
         self._wd_prev: float | None = None  # previous omega_dot, rad/s
         self._wdd = 0.0  # omega_ddot smoothed over 30 ms, rad/s^2
         self.lever_m = config.imu_lever_m
@@ -176,6 +177,7 @@ class Estimator:
             "gyro_bias_dps": {},
             "incline_estimate_deg": None,
             "sensor_faults": 0,
+            "placements_refused": 0,
         }
 
     # ------------------------------------------------------------------ set-up
@@ -419,6 +421,8 @@ class Estimator:
     def _try_acquire(self, usable, b: Bins, k: int, t_s: float, events, carried) -> bool:
         if not usable:
             return False
+        elapsed = self._carrier.elapsed_s if self._carrier is not None else 0.0
+        carried_std = (2.0 + 1.0 * elapsed) * DEG  # gyro integration through the lift
         readings = {s: b.accel[k, s] for s in usable}
         # the reading's error now: noise, vibration, |f| - g, jitter
         mag = max(abs(float(np.linalg.norm(b.accel[k, s])) - self.g) for s in usable)
@@ -434,12 +438,18 @@ class Estimator:
             n_eff = max(1.0, len(window) / 5.0)
             sigma = math.sqrt((float(self.p["accel_noise_mps2"]) ** 2 + spread) / n_eff)
         try:
-            elapsed = self._carrier.elapsed_s if self._carrier is not None else 0.0
-            carried_std = (2.0 + 1.0 * elapsed) * DEG  # gyro integration through the lift
             omega, alpha, cov, _ = self.acquirer.acquire(readings, sigma, carried, carried_std)
         except (EstimationError, GeometryError) as exc:
             log.debug("acquisition failed at t=%.3f s: %s", t_s, exc)
             return False
+        if carried is not None and self.mode == "off" and self._contact is None:
+            # Without a contact switch a probe held still in the air also fits some
+            # pose on the pipe; but the gyroscope carried its orientation: on the
+            # pipe the two agree.
+            mismatch = rotation_angle(body_rotation(alpha, omega, self.probe, self.pipe), carried)
+            if mismatch > max(8.0 * DEG, 3.0 * carried_std):
+                self.stats["placements_refused"] += 1
+                return False
         init_std = float(self.p["acquire_std_deg"]) * DEG
         p0 = cov + np.eye(2) * init_std**2
         # the sigma points must stay on one side of the ambiguities (at 12:00 the
@@ -576,7 +586,14 @@ class Estimator:
             name = SENSOR_NAMES[s]
             n = int(b.n_total[k, s])
             h.silent_s = 0.0 if n > 0 else h.silent_s + dt
-            h.frozen_s = h.frozen_s + dt if bool(b.frozen[k, s]) else (h.frozen_s if n == 0 else 0.0)
+            # stuck: its raw readings stop changing while the other sensor's keep changing
+            # (a perfectly quiet pair is more likely still than stuck twice at once)
+            others = [o for o in self._health if o != s and self._health[o].fault is None]
+            moving_other = any(b.n_total[k, o] >= 2 and not bool(b.frozen[k, o]) for o in others)
+            if bool(b.frozen[k, s]) and moving_other:
+                h.frozen_s += dt
+            elif n > 0 and not bool(b.frozen[k, s]):
+                h.frozen_s = 0.0
             reason = None
             if h.device_says_down:
                 reason = "not_responding"
@@ -606,13 +623,19 @@ class Estimator:
             self._rate_window = [0.0, 0, 0]
 
     def _still_step(self, usable, b, k, w_body, mag_err, vib, t_s, w_raw) -> None:
+        # the reading smoothed over 0.1 s (noise) for the steadiness test
+        a = min(1.0, self.dt / 0.1)
+        for s in usable:
+            prev = self._still_ema.get(s)
+            self._still_ema[s] = b.accel[k, s].copy() if prev is None else prev + a * (b.accel[k, s] - prev)
         rate = math.inf if w_body is None else float(np.linalg.norm(w_body))
-        still = bool(usable) and mag_err < 0.02 * self.g and vib < 0.01 and rate < 2.0 * DEG
+        rate_tol = 2.0 * DEG + 3.0 * math.sqrt(self._bias_var_now)  # the offset may not be known yet
+        still = bool(usable) and mag_err < 0.02 * self.g and vib < 0.01 and rate < rate_tol
         st = self._still
         if still and st.n:
-            # the mean reading must also stay put (slow rotations pass the rate test)
-            ref = st.sums[usable[0]] / st.counts[usable[0]] if usable[0] in st.sums else None
-            if ref is not None and float(np.linalg.norm(b.accel[k, usable[0]] - ref)) > 0.05:
+            # the reading must also stay put (slow rotations pass the rate test)
+            s0 = usable[0]
+            if s0 in st.sums and float(np.linalg.norm(self._still_ema[s0] - st.sums[s0] / st.counts[s0])) > 0.03:
                 still = False
         if not still:
             if st.n:
