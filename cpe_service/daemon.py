@@ -392,6 +392,25 @@ class Daemon:
         for chunk in pending:  # the new stream's first bytes, device info and events included
             self._process(chunk, now)
 
+    def _flush_engine(self, now: float) -> None:
+        """End of a finite stream (a file capture): the last filter updates."""
+        flush = getattr(self._engine, "flush", None)
+        if flush is None:
+            return
+        try:
+            out = flush()
+        except (CPEError, ValueError, ArithmeticError, IndexError) as exc:
+            self._log.error("engine_error", error=repr(exc), at="flush")
+            return
+        if out.poses:
+            self._publisher.publish_poses(out.poses)
+            self._last_pose = out.poses[-1]
+            self.counters["poses"] += len(out.poses)
+        if out.events:
+            self._publisher.publish_events(out.events)
+            self.counters["events"] += len(out.events)
+        self._coverage_pending = self._coverage_pending or out.coverage_changed
+
     def _publish_coverage(self) -> None:
         if not self._coverage_pending or not self._publisher.coverage_due():
             return
@@ -509,6 +528,7 @@ class Daemon:
                 if not eof_logged:
                     _log.warning(logfmt("capture_finished", url=self.url, bytes=self.counters["bytes"]))
                     eof_logged = True
+                    self._flush_engine(time.monotonic())
                 self.state = "finished"
                 self._stop.wait(READ_TIMEOUT_S)
             self._publish_coverage()

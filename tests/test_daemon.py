@@ -317,3 +317,52 @@ def test_daemon_and_subscribers_in_client_mode_through_a_router():
                 stop(p, signal.SIGKILL)
                 p.stdout.close()
                 p.stderr.close()
+
+
+def test_bad_frames_do_not_stop_it_and_a_finished_capture_is_flushed():
+    """A link that drops, corrupts and truncates packets and inserts garbage (sim:corrupt):
+    the daemon counts the damage and goes on.  A file capture read at full speed: every
+    pose comes out, the last ones at the end of the file, and the device is 'finished'."""
+    from cpe_service.client import Client
+
+    port = free_port()
+    daemon = spawn([sys.executable, "-m", "cpe_service", "run", "--device", "sim:corrupt?seed=3",
+                    "--listen", f"tcp/127.0.0.1:{port}"])
+    try:
+        with Client(connect=[f"tcp/127.0.0.1:{port}"]) as client:
+            got = Collector()
+            got.subscribe(client, "cpe-sim")
+            assert wait_until(lambda: len(got.poses) > 200 and got.status
+                              and got.status[-1].counters.get("decoder_crc_errors", 0) > 0, 20.0)
+            c = got.status[-1].counters
+            assert c["decoder_framing_errors"] + c["decoder_bad_length"] > 0 and c["engine_errors"] == 0
+            assert daemon.poll() is None and got.alive[-1].alive
+        assert stop(daemon) < 1.0 and daemon.returncode == 0
+    finally:
+        stop(daemon, signal.SIGKILL)
+        daemon.stdout.close()
+        daemon.stderr.close()
+
+    from cpe_service.config import load_config
+    from cpe_service.engine import Engine
+
+    expected = Engine(load_config(SAMPLE / "cpe.toml"))
+    data = (SAMPLE / "capture.bin").read_bytes()
+    n_expected = len(expected.feed(data).poses) + len(expected.flush().poses)
+    port = free_port()
+    with Client(connect=[f"tcp/127.0.0.1:{port}"]) as client:
+        got = Collector()
+        got.subscribe(client, "sample")
+        daemon = spawn([sys.executable, "-m", "cpe_service", "run", "--config", str(SAMPLE / "cpe.toml"),
+                        "--device", f"file:{SAMPLE / 'capture.bin'}?speed=5", "--listen", f"tcp/127.0.0.1:{port}"])
+        try:
+            assert wait_until(lambda: got.status and got.status[-1].device["state"] == "finished", 20.0)
+            time.sleep(0.3)
+            # (the file is read as soon as the daemon starts: the subscriber may miss the first poses)
+            seqs = [p.seq for p in got.poses]
+            assert seqs[-1] == n_expected - 1 and seqs == list(range(seqs[0], n_expected))
+            assert daemon.poll() is None  # a finished capture leaves the daemon up, answering queries
+        finally:
+            stop(daemon, signal.SIGKILL)
+            daemon.stdout.close()
+            daemon.stderr.close()

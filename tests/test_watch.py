@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+import time
 
 from cpe_service.client import Coverage, Event, Gap, Liveliness, Pose, Status, Track
 from cpe_service.watch import WatchView, clock_face, frame_for_terminal
@@ -117,3 +118,40 @@ def test_cpe_watch_once_and_count_against_a_live_service():
         cmd + ["--once", "--timeout", "0.5"], cwd=REPO, capture_output=True, text=True, timeout=30
     )
     assert nobody.returncode == 1 and "no pose from any probe" in nobody.stderr
+
+
+def test_live_view_redraws_in_place_on_a_terminal():
+    """On a terminal (a pty here, as in tmux) `cpe watch` clears once, then redraws from
+    the top with ANSI codes and colours; Ctrl-C ends it with status 0."""
+    import os
+    import select
+    import signal
+
+    port = free_port()
+    with running(service_args(port, "tty-1", 50.0)) as proc:
+        assert proc.stdout.readline().strip() == "ready"
+        master, slave = os.openpty()
+        watch = subprocess.Popen(
+            [sys.executable, "-m", "cpe_service", "watch", "tty-1", "--connect", f"tcp/127.0.0.1:{port}", "--interval", "0.1"],
+            cwd=REPO, stdin=slave, stdout=slave, stderr=subprocess.PIPE,
+        )
+        os.close(slave)
+        out = b""
+        try:
+            end = time.monotonic() + 20.0
+            while time.monotonic() < end and (out.count(b"\x1b[H") < 5 or b"omega" not in out[-2000:]):
+                r, _, _ = select.select([master], [], [], 0.2)
+                if r:
+                    out += os.read(master, 65536)
+            watch.send_signal(signal.SIGINT)
+            assert watch.wait(10) == 0
+        finally:
+            if watch.poll() is None:
+                watch.kill()
+                watch.wait(5)
+            watch.stderr.close()
+            os.close(master)
+    text = out.decode("utf-8", "replace")
+    assert text.startswith("\x1b[H\x1b[2J")  # cleared once
+    assert text.count("\x1b[H") >= 5 and text.count("\x1b[2J") == 1  # then redrawn in place
+    assert "\x1b[K" in text and "\x1b[32malive\x1b[0m" in text and "omega" in text
