@@ -138,6 +138,8 @@ class Acquirer:
         """
         hint = self.heading_hint
         best = solve(y, self.probe, self.pipe, mounts, heading_hint=hint, g=self.g, sigma=sigma)
+        # "as well": within the noise and the sensors' residual offsets
+        sigma = math.hypot(sigma, self.bias_std)
         chi_best = (float(best.residual) / sigma) ** 2
         if abs(math.atan2(math.sin(best.alpha_rad - hint), math.cos(best.alpha_rad - hint))) < math.radians(1.0):
             return best

@@ -539,13 +539,20 @@ class Estimator:
         # offsets count as one measurement per accel_bias_corr_s (a consider
         # term): R = diag(r_var) + sigma_b^2 N u u^T.
         r_mat = np.diag(r_var)
-        _, jac, ok = reading_and_jacobian(f.x[1], f.x[0], self.probe, self.pipe, self.g)
-        if bool(ok):
-            u = np.concatenate([self.mounts[s].T @ jac[:, 0] for s in usable])
+        # u: how the readings change with the heading across its current spread
+        # (a secant, not the tangent: at 12:00 a long probe sees the heading
+        # only at second order, and the tangent is zero there)
+        dl = min(max(math.sqrt(max(float(f.P[1, 1]), 0.0)), 0.2 * DEG), 20.0 * DEG)
+        al = float(f.x[1])
+        f3, _, ok = reading_and_jacobian(np.array([al - dl, al + dl]), float(f.x[0]), self.probe, self.pipe, self.g)
+        if bool(np.all(ok)):
+            u = np.concatenate([(f3[1] - f3[0]) @ self.mounts[s] for s in usable])
             nu = float(np.linalg.norm(u))
-            if nu > 0:
+            if nu > 1e-9:
                 u /= nu
-                n_corr = float(p["accel_bias_corr_s"]) * self.rate_hz
+                # while the probe stays put the offsets' projection does not change at
+                # all: the window grows with the time still
+                n_corr = (float(p["accel_bias_corr_s"]) + min(self._still.time_s, 60.0)) * self.rate_hz
                 r_mat += float(p["accel_bias_std_mps2"]) ** 2 * n_corr * np.outer(u, u)
         self.stats["updates"] += 1
         try:
