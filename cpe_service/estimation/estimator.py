@@ -745,7 +745,12 @@ class Estimator:
             pose = self._make_pose(t_s, omega, alpha, cov, quality, flags, on_pipe=False)
             self._last_pose = pose
             return pose
-        cov = f.P[:2, :2] + f.floor_cov(float(self.p["accel_bias_std_mps2"]), usable or self.sensor_ids)
+        # reported covariance: the filter's plus what the accelerometers' residual
+        # offsets leave.  The heading's variance already carries the offsets (the
+        # consider term and the variance floor), so there it is the larger of the two.
+        floor = f.floor_cov(float(self.p["accel_bias_std_mps2"]), usable or self.sensor_ids)
+        cov = f.P[:2, :2] + floor
+        cov[1, 1] = max(float(f.P[1, 1]), float(floor[1, 1]))
         omega_std = math.sqrt(cov[0, 0])
         if self._no_accel_s > float(self.p["lost_after_s"]):
             flags.append("no_accel")
