@@ -465,9 +465,11 @@ class Subscription:
             if st.status is not None and not self._live_seen.get((probe, "status")):
                 self._deliver("status", st.status)
 
+        import zenoh
+
         try:
             self.client.session.get(wire.key(probe, wire.STATE), on_reply, timeout=2.0)
-        except Exception as exc:  # zenoh.ZError: the session is closing
+        except zenoh.ZError as exc:  # the session is closing
             self._log.warning("state_query_failed", probe=probe, error=exc)
 
     def close(self) -> None:
@@ -475,10 +477,12 @@ class Subscription:
         if self._closed:
             return
         self._closed = True
+        import zenoh
+
         for ent in self._entities[::-1]:
             try:
                 ent.undeclare()
-            except Exception as exc:  # zenoh.ZError: session already closed
+            except zenoh.ZError as exc:  # session already closed
                 _log.debug("undeclare failed: %s", exc)
         self._entities.clear()
         if self._owns_client:

@@ -43,8 +43,8 @@ _log = logging.getLogger("cpe.daemon")
 READ_TIMEOUT_S = 0.02  # the longest the loop waits for bytes: bounds command and stop latency
 STATUS_PERIOD_S = 1.0
 COMMAND_TIMEOUT_S = 3.0
-FEED_RETRY_S = 0.002  # a feed without a pose is retried this much later (see Daemon._schedule_feed)
-FEED_LEAD_S = 0.001  # after a pose, the next feed is due this much before a filter period has passed
+FEED_RETRY_S = 0.0015  # a feed without a pose is retried this much later (see Daemon._schedule_feed)
+FEED_LEAD_S = 0.0005  # after a pose, the next feed is due this much before a filter period has passed
 RESTART_AFTER_S = 0.3  # bytes without poses after a seq backstep: the device restarted
 
 

@@ -76,9 +76,11 @@ def client_endpoints(section: Mapping[str, Any]) -> list[str]:
 
 
 def _insert(cfg: Any, key: str, value: Any) -> None:
+    import zenoh
+
     try:
         cfg.insert_json5(key, json.dumps(value))
-    except Exception as exc:  # zenoh.ZError (and TypeError for unserialisable values)
+    except (zenoh.ZError, TypeError, ValueError) as exc:  # refused key/value, or not JSON-serialisable
         raise ConfigurationError(f"zenoh option {key!r} = {value!r} was refused by zenoh: {exc}") from exc
 
 
@@ -104,7 +106,7 @@ def build_zenoh_config(config: Any = None, role: str = "service", *, connect: Se
     if z.get("config_file"):
         try:
             cfg = zenoh.Config.from_file(z["config_file"])
-        except Exception as exc:  # zenoh.ZError: unreadable or invalid JSON5
+        except (zenoh.ZError, OSError, ValueError) as exc:  # unreadable or invalid JSON5
             raise ConfigurationError(f"zenoh.config_file {z['config_file']!r} cannot be used: {exc}") from exc
     else:
         cfg = zenoh.Config()
@@ -146,7 +148,10 @@ def open_session(config: Any = None, role: str = "service", *, connect: Sequence
     cfg = build_zenoh_config(config, role, connect=connect)
     try:
         return zenoh.open(cfg)
-    except Exception as exc:  # zenoh.ZError
+    except zenoh.ZError as exc:  # an endpoint in use, a bad certificate, ...
         z = zenoh_section(config)
         where = z.get("listen") if role == "service" else (list(connect) if connect is not None else client_endpoints(z))
-        raise ConfigurationError(f"cannot open a zenoh session ({role}, endpoints {where}): {exc}") from exc
+        hint = ""
+        if "in use" in str(exc):
+            hint = " -- another `cpe run` (or zenoh router) already listens there: stop it or change zenoh.listen"
+        raise ConfigurationError(f"cannot open a zenoh session ({role}, endpoints {where}){hint}: {exc}") from exc

@@ -70,6 +70,21 @@ def test_bad_configuration_exits_2_with_its_message(tmp_path):
     assert refused.returncode == 2 and "transport/nonsense" in refused.stderr
 
 
+def test_a_listen_endpoint_in_use_exits_2_saying_what_to_do():
+    from cpe_service.zenoh_config import open_session
+
+    from .stream_support import free_port
+
+    port = free_port()
+    holder = open_session({"listen": [f"tcp/127.0.0.1:{port}"]})
+    try:
+        out = _run("--listen", f"tcp/127.0.0.1:{port}")
+    finally:
+        holder.close()
+    assert out.returncode == 2
+    assert "already listens there: stop it or change zenoh.listen" in out.stderr
+
+
 def test_systemd_notifications_over_a_datagram_socket(tmp_path):
     path = str(tmp_path / "notify.sock")
     sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM)
