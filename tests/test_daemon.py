@@ -327,16 +327,22 @@ def test_bad_frames_do_not_stop_it_and_a_finished_capture_is_flushed():
 
     port = free_port()
     daemon = spawn([sys.executable, "-m", "cpe_service", "run", "--device", "sim:corrupt?seed=3",
-                    "--listen", f"tcp/127.0.0.1:{port}"])
+                    "--listen", f"tcp/127.0.0.1:{port}", "--raw"])
     try:
         with Client(connect=[f"tcp/127.0.0.1:{port}"]) as client:
             got = Collector()
             got.subscribe(client, "cpe-sim")
+            raw = []  # --raw: the device bytes as they came, damage included
+            raw_sub = client.session.declare_subscriber(
+                "cpe/cpe-sim/raw", lambda s: raw.append((str(s.encoding), s.payload.to_bytes()))
+            )
             assert wait_until(lambda: len(got.poses) > 200 and got.status
                               and got.status[-1].counters.get("decoder_crc_errors", 0) > 0, 20.0)
             c = got.status[-1].counters
             assert c["decoder_framing_errors"] + c["decoder_bad_length"] > 0 and c["engine_errors"] == 0
             assert daemon.poll() is None and got.alive[-1].alive
+            assert raw and raw[0][0] == "application/octet-stream;cpe.raw/1" and sum(len(b) for _, b in raw) > 10_000
+            raw_sub.undeclare()
         assert stop(daemon) < 1.0 and daemon.returncode == 0
     finally:
         stop(daemon, signal.SIGKILL)
