@@ -59,7 +59,9 @@ def test_static_poses_records_and_rate():
     p = poses[-1]
     assert tuple(p) == POSE_FIELDS
     assert 0.0 <= p["omega_deg"] < 360.0 and -180.0 < p["alpha_deg"] <= 180.0
-    assert abs(ang_err(p["omega_deg"], 359.7)) < 0.05 and abs(ang_err(p["alpha_deg"], 25.0)) < 0.1
+    assert abs(ang_err(p["omega_deg"], 359.7)) < 0.05
+    # 0.3 deg from 12:00 gravity hardly sees the heading: the error is within its reported sigma
+    assert abs(ang_err(p["alpha_deg"], 25.0)) < 3 * p["alpha_std_deg"] and p["alpha_std_deg"] > 0.5
     assert p["quality"] == "ok" and p["flags"] == [] and p["on_pipe"] is True
     assert p["clock"] == "11:59"
     assert p["arc_mm"] == pytest.approx(253.5 * math.radians(p["omega_deg"]), abs=0.01)

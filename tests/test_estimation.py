@@ -151,8 +151,10 @@ def test_bias_floor_sees_second_order_observability():
     # the thesis rig's long probe at 12:00, heading 90: d(reading)/d(alpha) = 0, yet
     # the heading is seen at second order through the contacts' pitch
     rig = Probe.from_mm(180.0, 180.0)
-    cov = bias_floor(0.0, 90 * DEG, rig, PIPE, [MOUNTS[0]], 0.03)
-    assert 1 * DEG < math.sqrt(cov[1, 1]) < 60 * DEG
+    sd = [math.sqrt(bias_floor(0.0, a * DEG, rig, PIPE, [MOUNTS[0]], 0.03)[1, 1]) for a in (90.0, 80.0, 60.0)]
+    # J = 0 at 90 deg: the linear floor would be infinite; the reach-based one is bounded
+    # and shrinks as the heading leaves the extremum
+    assert sd[0] <= math.pi and sd[0] > sd[1] > sd[2] > 0.1 * DEG
 
 
 # --------------------------------------------------------------------------- averaging

@@ -67,8 +67,10 @@ class Acquirer:
         g: float,
         heading_hint_rad: float,
         bias_std: float = 0.0,
+        hint_std_rad: float = math.radians(5.0),
     ) -> None:
         self.bias_std = bias_std
+        self.hint_std = hint_std_rad
         self.probe = probe
         self.pipe = pipe
         self.mounts = mounts
@@ -91,7 +93,9 @@ class Acquirer:
                 the heading hint picks the side).
             carried_std_rad: 1-sigma of the carried heading.  Where gravity
                 hardly sees the heading (near 12:00 and 6:00) the carried
-                heading is fused with the inverse's by their variances.
+                heading (or at the first placement the hint, 1-sigma
+                ``hint_std_rad``) is fused with the inverse's by their
+                variances, and omega refitted at the fused heading.
         Raises:
             EstimationError: no usable reading, or the inverse fails.
         """
@@ -112,10 +116,12 @@ class Acquirer:
         if self.bias_std > 0:
             cov = cov + bias_floor(omega, alpha, self.probe, self.pipe, list(mounts), self.bias_std, self.g)
         if carried is None:
-            return omega, alpha, cov, float(res.residual)
-        # fuse the heading with the carried one: x = x_i + K (x_c - x_i), K = P_i / (P_i + P_c)
+            # the hint is also a (weak) prior on the heading: it decides where gravity cannot
+            a_c, p_c = self.heading_hint, self.hint_std**2
+        else:
+            p_c = carried_std_rad**2
+        # fuse the heading with the prior one: x = x_i + K (x_c - x_i), K = P_i / (P_i + P_c)
         p_i = float(cov[1, 1])
-        p_c = carried_std_rad**2
         gain = p_i / (p_i + p_c)
         if gain > 1e-3:
             d = math.atan2(math.sin(a_c - alpha), math.cos(a_c - alpha))
@@ -123,6 +129,12 @@ class Acquirer:
             cov = cov.copy()
             cov[1, 1] = (1.0 - gain) * p_i
             cov[0, 1] = cov[1, 0] = (1.0 - gain) * float(cov[0, 1])
+            if abs(gain * d) > math.radians(0.2):
+                # near 12:00 and 6:00 heading and clock angle trade off along a family
+                # of poses that read alike: refit omega at the fused heading
+                fit = _fit_near(y, mounts, self.probe, self.pipe, self.g, alpha, omega, free_alpha=False)
+                if fit is not None:
+                    omega = fit[1] % (2 * math.pi)
         return omega, alpha, cov, float(res.residual)
 
 
@@ -155,7 +167,7 @@ class Acquirer:
         return best
 
 
-def _fit_near(y, mounts, probe, pipe, g, alpha0: float, omega0: float, iterations: int = 12):
+def _fit_near(y, mounts, probe, pipe, g, alpha0: float, omega0: float, iterations: int = 12, free_alpha: bool = True):
     """Least squares of the stacked readings from (alpha0, omega0): omega alone
     with alpha held, then both with a damping that keeps alpha near alpha0
     where the readings hardly see it.  (alpha, omega, residual norm) or None."""
@@ -176,7 +188,7 @@ def _fit_near(y, mounts, probe, pipe, g, alpha0: float, omega0: float, iteration
         r, j = rj
         jw = j[:, 1]
         w -= float(jw @ r) / max(float(jw @ jw), 1e-12)
-    for _ in range(iterations):  # both, damped
+    for _ in range(iterations if free_alpha else 0):  # both, damped
         rj = resid_jac(a, w)
         if rj is None:
             return None

@@ -187,7 +187,8 @@ class Estimator:
         self.pipe = pipe
         self.filter = PoseFilter(probe, pipe, self.mounts, self.g, gate_sigma=float(self.p["gate_sigma"]))
         self.acquirer = Acquirer(
-            probe, pipe, self.mounts, self.g, self._heading_hint, bias_std=float(self.p["accel_bias_std_mps2"])
+            probe, pipe, self.mounts, self.g, self._heading_hint, bias_std=float(self.p["accel_bias_std_mps2"]),
+            hint_std_rad=float(self.p["heading_hint_std_deg"]) * DEG,
         )
 
     def set_heading_hint(self, deg: float) -> None:
@@ -747,10 +748,12 @@ class Estimator:
             return pose
         # reported covariance: the filter's plus what the accelerometers' residual
         # offsets leave.  The heading's variance already carries the offsets (the
-        # consider term and the variance floor), so there it is the larger of the two.
+        # consider term, and the floor on P up to 1 deg); beyond, where gravity
+        # hardly sees the heading, what the filter knows of it comes from the
+        # gyroscope and the placement, not from the accelerometers.
         floor = f.floor_cov(float(self.p["accel_bias_std_mps2"]), usable or self.sensor_ids)
-        cov = f.P[:2, :2] + floor
-        cov[1, 1] = max(float(f.P[1, 1]), float(floor[1, 1]))
+        cov = f.P[:2, :2].copy()
+        cov[0, 0] += floor[0, 0]
         omega_std = math.sqrt(cov[0, 0])
         if self._no_accel_s > float(self.p["lost_after_s"]):
             flags.append("no_accel")

@@ -368,47 +368,45 @@ def bias_floor(
     Linear model: ``bias_std^2 (J^T J)^-1`` with J the stacked Jacobian.  It
     fails where an angle is seen only to second order (the heading of a long
     probe at 12:00, where the contacts' pitch is extremal: J = 0 there), so
-    each angle's standard deviation is ``delta`` -- the smallest change of
-    that angle that moves the stacked reading by ``bias_std``, which equals
-    the linear value for a linear model -- times the linear model's variance
-    inflation from the other angle's correlation.
+    each angle's standard deviation is at least ``delta``: the smallest change
+    of that angle that moves the stacked reading by ``bias_std`` once the
+    other angle has compensated what it can (the profile: the change minus
+    its projection on the other angle's direction), which equals the linear
+    value for a linear model.
     """
     d = _DELTAS
     n = d.size
     om = np.concatenate([[omega], omega + d, omega - d, np.full(2 * n, omega)])
     al = np.concatenate([[alpha], np.full(2 * n, alpha), alpha + d, alpha - d])
     f_b, jac, valid = reading_and_jacobian(al, om, probe, pipe, g)
-    jj = np.zeros((2, 2))
-    dist2 = np.zeros(om.size)
-    for m in mounts:
-        m = np.asarray(m, dtype=float)
-        js = m.T @ jac[0]  # columns: d/dalpha, d/domega
-        jj += js.T @ js
-        diff = (f_b - f_b[0]) @ m
-        dist2 += np.sum(diff * diff, axis=-1)
+    mounts = [np.asarray(m, dtype=float) for m in mounts]
+    j = np.concatenate([m.T @ jac[0] for m in mounts])  # stacked, columns d/dalpha, d/domega
+    diff = np.concatenate([(f_b - f_b[0]) @ m for m in mounts], axis=-1)  # (poses, 3k)
+    jj = j.T @ j
     jj = jj[::-1, ::-1] + np.eye(2) * 1e-12  # reorder to [omega, alpha]
     cov = bias_std**2 * np.linalg.inv(jj)
-    dist = np.sqrt(dist2)
-    dist[~valid] = np.inf  # an impossible pose is as good as far away
     out = cov.copy()
-    for i, lo in enumerate((1, 1 + 2 * n)):
-        seg = dist[lo : lo + 2 * n]
-        reach = np.minimum(seg[:n], seg[n:])
+    # angle i moves (segment lo..), the other angle's direction is j[:, other]
+    for i, (lo, other) in enumerate(((1, 0), (1 + 2 * n, 1))):
+        seg = diff[lo : lo + 2 * n]
+        jo = j[:, other]
+        no = float(jo @ jo)
+        if no > 1e-12:
+            seg = seg - np.outer(seg @ jo / no, jo)
+        dist = np.linalg.norm(seg, axis=-1)
+        dist[~valid[lo : lo + 2 * n]] = np.inf  # an impossible pose is as good as far away
+        reach = np.minimum(dist[:n], dist[n:])
         idx = np.flatnonzero(reach >= bias_std)
         if idx.size == 0:
             delta = math.pi
         elif idx[0] == 0:
             delta = float(d[0]) * bias_std / max(float(reach[0]), 1e-300)
         else:
-            j = idx[0]
+            k = idx[0]
             # interpolate between the last delta below and the first above
-            f = (bias_std - reach[j - 1]) / max(reach[j] - reach[j - 1], 1e-300)
-            delta = float(d[j - 1] + f * (d[j] - d[j - 1]))
-        # delta is the error with the other angle held; the linear covariance
-        # says how much the other angle's freedom inflates it (>= 1)
-        cond = bias_std**2 / jj[i, i]
-        vif = max(1.0, min(cov[i, i] / cond, 4.0)) if jj[i, i] > 1e-9 else 1.0
-        out[i, i] = min(delta, math.pi) ** 2 * vif
+            f = (bias_std - reach[k - 1]) / max(reach[k] - reach[k - 1], 1e-300)
+            delta = float(d[k - 1] + f * (d[k] - d[k - 1]))
+        out[i, i] = min(max(float(cov[i, i]), delta**2), math.pi**2)
     # keep the linear correlation coefficient
     rho = cov[0, 1] / math.sqrt(cov[0, 0] * cov[1, 1])
     out[0, 1] = out[1, 0] = rho * math.sqrt(out[0, 0] * out[1, 1])
