@@ -561,6 +561,13 @@ class Estimator:
         except (GeometryError, np.linalg.LinAlgError):
             self._reacquire = True
             return
+        if res.accepted and float(f.floor_cov(float(p["accel_bias_std_mps2"]), usable)[1, 1]) > (
+            float(p["consider_heading_deg"]) * DEG
+        ) ** 2:
+            # gravity hardly sees the heading here (near 12:00 and 6:00): the
+            # accelerometers do not correct it, the gyroscope carries it
+            f.consider_heading()
+            flags.append("heading_from_gyro")
         if res.accepted:
             # The filter does not model the accelerometers' constant offsets, so
             # its heading variance would shrink far below the error they leave

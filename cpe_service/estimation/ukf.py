@@ -340,6 +340,30 @@ class PoseFilter:
         ukf.P = 0.5 * (ukf.P + ukf.P.T)
         return UpdateResult(nis, gate, True, dof)
 
+    def consider_heading(self) -> None:
+        """Undo the last update's correction of the heading, Schmidt style.
+
+        Where gravity hardly sees the heading, the accelerometers' residual
+        offsets (which the filter does not model) would pull it along the
+        poses that read alike; the heading is then a *consider* state: its
+        estimate is not corrected and its variance not reduced, while its
+        correlations are kept.  With K' the gain whose heading row is zero and
+        Pxz = K S the cross-covariance:
+        ``x+ = x- + K' y``, ``P+ = P- - K' Pxz^T - Pxz K'^T + K' S K'^T``.
+        """
+        ukf = self.ukf
+        k = np.array(ukf.K, dtype=float)
+        pxz = k @ ukf.S
+        kc = k.copy()
+        kc[1, :] = 0.0
+        # x+ = x- + K' y
+        ukf.x = state_add(ukf.x_prior.copy(), kc @ ukf.y)
+        # P+ = P- - K' Pxz^T - Pxz K'^T + K' S K'^T
+        p = ukf.P_prior - kc @ pxz.T - pxz @ kc.T + kc @ ukf.S @ kc.T
+        ukf.P = 0.5 * (p + p.T)
+        ukf.x_post = ukf.x.copy()
+        ukf.P_post = ukf.P.copy()
+
     def floor_cov(self, bias_std: float, sensors: tuple[int, ...]) -> np.ndarray:
         """:func:`bias_floor` at the current state (cached while the pose moves
         less than 0.2 deg)."""
