@@ -12,7 +12,7 @@ import pytest
 from cpe_service.config import config_from_dict
 from cpe_service.engine import Engine
 from cpe_service.errors import EstimationError
-from cpe_service.geometry import Pipe, body_rotation, rot_x, rot_y, rot_z
+from cpe_service.geometry import Pipe, body_rotation, rot_y, rot_z
 from cpe_service.records import POSE_FIELDS
 from drivers import protocol as proto
 
@@ -292,3 +292,32 @@ def test_coverage_map_is_fed_when_available():
     poses, _, eng = run(build_stream(spec), coverage=True)
     rec = eng.coverage_record()
     assert rec is not None and rec["covered_fraction"] > 0
+
+
+# --------------------------------------------------------------------------- run-time settings
+
+
+def test_set_heading_hint_moves_to_the_other_side_on_a_level_pipe():
+    data = build_stream(StreamSpec(2.0, still(10.0, 60.0)))
+    eng = Engine(config_from_dict(config_tree()), coverage=False)
+    eng.feed(data[: len(data) // 2])
+    eng.estimator.set_heading_hint(180.0)
+    poses = eng.feed(data[len(data) // 2 :]).poses + eng.flush().poses
+    assert abs(ang_err(poses[-1]["omega_deg"], 300.0)) < 0.1
+    assert abs(ang_err(poses[-1]["alpha_deg"], -170.0)) < 0.3
+
+
+def test_set_pipe_od_reacquires_on_the_new_pipe():
+    pipe = Pipe.from_mm(323.9)
+    data = build_stream(StreamSpec(3.0, on_pipe(lambda t: np.full_like(t, 30 * DEG), lambda t: np.full_like(t, 80 * DEG), PROBE, pipe), pipe_true=pipe))
+    eng = Engine(config_from_dict(config_tree()), coverage=False)  # configured 507 mm: the wrong pipe
+    eng.feed(data[: len(data) // 3])
+    eng.estimator.set_pipe_od(323.9)
+    poses = eng.feed(data[len(data) // 3 :]).poses + eng.flush().poses
+    assert abs(ang_err(poses[-1]["omega_deg"], 80.0)) < 0.1 and abs(ang_err(poses[-1]["alpha_deg"], 30.0)) < 0.3
+    assert poses[-1]["arc_mm"] == pytest.approx(161.95 * math.radians(poses[-1]["omega_deg"]), abs=0.05)
+
+
+def test_rates_come_from_the_device_info_until_measured():
+    poses, _, _ = run(build_stream(StreamSpec(0.6, still(0.0, 90.0), odr_hz=400.0)))
+    assert poses[0]["rates_hz"] == {"s0": 400.0, "s1": 400.0, "pose": 100.0}

@@ -161,6 +161,7 @@ class Estimator:
         self._no_accel_s = 0.0
         self._last_pose: dict[str, Any] | None = None
         self._rates = {"s0": 0.0, "s1": 0.0, "pose": self.rate_hz}
+        self._rates_measured = False
         self._rate_window = [0.0, 0, 0]
         self._incline_flagged = False
         self._reacquire = False
@@ -289,6 +290,10 @@ class Estimator:
             out.extend(self._device_event(rec, t_s))
         elif type(rec) is DeviceInfo:
             self.encoders.set_ticks_per_m(rec.encoder_ticks_per_m)
+            if not self._rates_measured:
+                # until a second of samples has been counted, the configured rate
+                self._rates = {n: float(rec.odr_hz) if i in self.sensor_ids else 0.0 for i, n in enumerate(SENSOR_NAMES)}
+                self._rates["pose"] = self.rate_hz
         elif type(rec) is Status:
             for i, bit in _STATUS_NOT_RESPONDING.items():
                 if i in self._health:
@@ -635,6 +640,7 @@ class Estimator:
         w[2] += int(b.n_total[k, 1])
         if w[0] >= 1.0 - 1e-9:
             self._rates = {"s0": round(w[1] / w[0], 1), "s1": round(w[2] / w[0], 1), "pose": self.rate_hz}
+            self._rates_measured = True
             self._rate_window = [0.0, 0, 0]
 
     def _still_step(self, usable, b, k, w_body, mag_err, vib, t_s, w_raw) -> None:
