@@ -150,6 +150,14 @@ class Writer:
 # --------------------------------------------------------------------------- /proc sampling
 
 
+def _engine_share_or_nan(odr_hz: float) -> float:
+    try:
+        return engine_share(odr_hz)
+    except Exception as exc:  # the engine's working tree mid-edit must not lose a long run's numbers
+        print(f"(engine-only measurement failed: {exc!r})", file=sys.stderr)
+        return float("nan")
+
+
 def cpu_s(pid: int) -> float:
     with open(f"/proc/{pid}/stat") as f:
         fields = f.read().rsplit(")", 1)[1].split()
@@ -278,7 +286,7 @@ def run_rate(odr_hz: float, minutes: float, port: int, tmp: Path, warmup_s: floa
         "rss_max": float(np.max(sw[:, 2])),
         "rss_growth": rss_q4 - rss_q2,
         "frames": writer.frames_written,
-        "engine": engine_share(odr_hz),
+        "engine": _engine_share_or_nan(odr_hz),
         "load": load_before,
         "daemon_errors": [ln for ln in err.splitlines() if "ERROR" in ln][:3],
     }

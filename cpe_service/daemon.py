@@ -4,8 +4,10 @@ One loop on one thread owns the device, the engine and the recording:
 
 1. read what the device has (at most ``READ_TIMEOUT_S`` of waiting), append it to
    the raw recording, send it on ``raw`` when enabled;
-2. feed the engine; publish every pose and event at once; send the coverage record
-   when it changed (at most 2 Hz);
+2. feed the engine -- not on every read: feeds lock onto the filter's update period
+   (:meth:`Daemon._schedule_feed`), since each costs a fixed amount and a fast device
+   delivers a few packets per read; publish every pose and event at once; send the
+   coverage record when it changed (at most 2 Hz);
 3. run the control commands that zenoh's threads queued (reset coverage, new track,
    set pipe OD, still capture, heading hint, grid snapshots);
 4. every second: ``status``, the recording flushed, the systemd watchdog fed.
@@ -13,7 +15,10 @@ One loop on one thread owns the device, the engine and the recording:
 Nothing the outside world does stops it: a bad frame is counted by the decoder,
 an error inside the engine is logged (rate-limited) and the chunk skipped, a lost
 device is reopened with backoff (``device_lost`` / ``device_back`` events), and
-publishing never blocks on subscribers.  :meth:`Daemon.stop` (SIGTERM, SIGINT)
+publishing never blocks on subscribers.  A device whose clock restarted (power
+cycle, a replay started again) gets a fresh decoder and estimator, the coverage map
+kept and ``seq``/``t_s`` continued (:meth:`Daemon._restart_stream`).
+:meth:`Daemon.stop` (SIGTERM, SIGINT)
 ends the loop within one read timeout; the recording is flushed and closed, the
 liveliness token withdrawn and the session closed before :meth:`Daemon.run`
 returns.
@@ -86,25 +91,13 @@ class Daemon:
 
     Args:
         config: the validated configuration (``device.url`` empty: the simulated probe).
-        session_factory: ``() -> zenoh.Session``; default: :func:`zenoh_config.open_session`
-            with the ``[zenoh]`` section.
-        device_opener: ``(url) -> Device``; default: :func:`cpe_service.devices.open_device`.
         notifier: systemd notifications (default: from the environment).
     """
 
-    def __init__(
-        self,
-        config: Config,
-        *,
-        session_factory: Callable[[], Any] | None = None,
-        device_opener: Callable[[str], Any] | None = None,
-        notifier: Notifier | None = None,
-    ) -> None:
+    def __init__(self, config: Config, *, notifier: Notifier | None = None) -> None:
         self.config = config
         self.url = config.device_url
         self.probe_id = config.probe_id
-        self._session_factory = session_factory
-        self._device_opener = device_opener
         self.notifier = notifier or Notifier()
         self._stop = threading.Event()
         self._commands: queue.Queue[tuple[str, dict[str, Any], Future]] = queue.Queue()
@@ -219,8 +212,8 @@ class Daemon:
     # ------------------------------------------------------------------ device
 
     def _opener(self) -> Callable[[str], Any]:
-        if self._device_opener is not None:
-            return self._device_opener
+        """``url -> Device``: :func:`cpe_service.devices.open_device` (sim: included), with
+        the configured baud rate for serial ports."""
         from .devices import open_device
 
         if self.config.simulated:
@@ -246,7 +239,7 @@ class Daemon:
 
         def make(connect_now: bool) -> Any:
             kw["connect_now"] = connect_now
-            if self._device_opener is None and is_port and dev["baudrate"] == DEFAULT_BAUDRATE:
+            if is_port and dev["baudrate"] == DEFAULT_BAUDRATE:
                 return ReconnectingReader.for_serial(url, usb_serial_number=dev["usb_serial"] or None, **kw)
             return ReconnectingReader(url, self._opener(), watch_path=url if is_port else None, **kw)
 
@@ -313,10 +306,11 @@ class Daemon:
         """Feed the engine and publish what it produces; True when poses came out."""
         try:
             out = self._engine.feed(data)
-        except (CPEError, ValueError, ArithmeticError, IndexError) as exc:
-            # One bad chunk must not stop the daemon: the decoder resynchronises on the next frame.
+        except Exception as exc:  # the daemon's resilience boundary: whatever one chunk provokes
+            # (a malformed record reaching a bug) is logged and counted; the next chunk goes on.
             self.counters["engine_errors"] += 1
             self._log.error("engine_error", error=repr(exc), bytes=len(data))
+            _log.debug("engine error", exc_info=True)
             return False
         if self._seq_offset or self._t_offset:
             for rec in out.poses:
@@ -399,7 +393,7 @@ class Daemon:
             return
         try:
             out = flush()
-        except (CPEError, ValueError, ArithmeticError, IndexError) as exc:
+        except Exception as exc:  # resilience boundary, as in _process
             self._log.error("engine_error", error=repr(exc), at="flush")
             return
         if out.poses:
@@ -419,7 +413,7 @@ class Daemon:
             return
         try:
             record = self._engine.coverage_record() if hasattr(self._engine, "coverage_record") else self._engine.coverage.record()
-        except (CPEError, ValueError, ArithmeticError) as exc:
+        except Exception as exc:  # resilience boundary, as in _process
             self._log.error("coverage_error", error=repr(exc))
             return
         self._publisher.publish_coverage(record, force=True)
@@ -454,14 +448,13 @@ class Daemon:
                 "bytes": round(self._rates["bytes"].hz(now), 1),
                 **({"sensors": pose["rates_hz"]} if pose.get("rates_hz") else {}),
             },
-            "quality": pose.get("quality"),
-            "flags": pose.get("flags", []),
+            # A pose more than a second old says nothing about now.
+            "quality": pose.get("quality") if now - self._last_pose_at <= 1.0 else ("lost" if pose else None),
+            "flags": pose.get("flags", []) if now - self._last_pose_at <= 1.0 else (["no_recent_pose"] if pose else []),
             "estimator": _plain(est_stats) if isinstance(est_stats, dict) or is_dataclass(est_stats) else None,
         }
 
     def _open_session(self) -> Any:
-        if self._session_factory is not None:
-            return self._session_factory()
         from .zenoh_config import open_session
 
         return open_session(self.config, "service")

@@ -25,7 +25,9 @@ EXAMPLE = REPO / "docs" / "cpe.example.toml"
 def test_example_configuration_loads_and_documents_every_key():
     conf = load_config(EXAMPLE)
     default = load_config(None)
-    assert conf.data == default.data  # every value in the example is the default
+    for section in ("probe", "pipe", "device", "sensors", "coverage", "zenoh", "display"):
+        assert conf.data[section] == default.data[section], section  # the example shows the defaults
+    # (estimator tuning values move with the estimator; its keys are checked below)
     tree = tomllib.loads(EXAMPLE.read_text())
     text = EXAMPLE.read_text()
     for section, keys in DEFAULTS.items():

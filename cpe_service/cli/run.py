@@ -72,15 +72,14 @@ def run(args: argparse.Namespace) -> int:
     where = ", ".join(z["listen"] or []) or "(no listener)"
     if z["connect"]:
         where += "; connecting to " + ", ".join(z["connect"])
-    if config.simulated:
-        how = "the simulated probe" if not config["device"]["url"] else "a simulated probe"
+    if not config["device"]["url"]:
         print(
-            f"cpe run: no device configured: running {how} {config.device_url} "
-            f"(set device.url or --device /dev/ttyACM0 for a real one)"
-            if not config["device"]["url"]
-            else f"cpe run: running {how} {config.device_url}",
+            f"cpe run: no device configured: running the simulated probe {config.device_url} "
+            "(set device.url or --device /dev/ttyACM0 for a real one)",
             file=sys.stderr,
         )
+    elif config.simulated:
+        print(f"cpe run: running a simulated probe {config.device_url}", file=sys.stderr)
     else:
         print(f"cpe run: reading {config.device_url}", file=sys.stderr)
     print(
