@@ -62,7 +62,7 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "accel_bias_std_mps2": 0.03,  # residual accelerometer offset after calibration (1-sigma per axis), sets the sigma floor
         "accel_bias_corr_s": 1.0,  # time over which the residual offsets count as one measurement
         "heading_hint_std_deg": 5.0,  # how closely the inspector keeps probe.heading_hint_deg (decides near 12:00/6:00)
-        "consider_heading_deg": 2.0,  # offset floor of the heading above which the accelerometers do not correct it
+        "consider_heading_deg": 1.0,  # offset floor of the heading above which the accelerometers do not correct it
         "gyro_bias_std_dps": 0.5,
         "gyro_scale_error": 0.003,  # gyro scale and cross-axis error (fraction of the rate)  # gyro bias uncertainty until learnt at rest
         "motion_noise_mps2_per_radps": 0.1,  # extra accel noise per rad/s of body rotation

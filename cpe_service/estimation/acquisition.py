@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from ..errors import EstimationError
-from ..geometry import Pipe, Probe, reading_and_jacobian
+from ..geometry import Pipe, Probe, body_rotation, reading_and_jacobian
 from .ukf import bias_floor
 
 
@@ -109,7 +109,7 @@ class Acquirer:
         if carried is None:
             res = self._nearest_hint(solve, y, mounts, sigma)
         else:
-            a_c, w_c = pose_from_rotation(carried)
+            a_c, w_c = pose_from_rotation(carried, self.probe, self.pipe)
             res = solve(y, self.probe, self.pipe, mounts, heading_hint=a_c, prior=(a_c, w_c), g=self.g, sigma=sigma)
         omega, alpha = float(res.omega_rad) % (2 * math.pi), float(res.alpha_rad)
         cov = np.asarray(res.cov, dtype=float)[::-1, ::-1]  # inverse gives [alpha, omega]
@@ -205,10 +205,15 @@ def _fit_near(y, mounts, probe, pipe, g, alpha0: float, omega0: float, iteration
     return a, w, float(np.linalg.norm(rj[0]))
 
 
-def pose_from_rotation(r_pb: np.ndarray) -> tuple[float, float]:
-    """Approximate (alpha, omega) rad of a body orientation R_PB near the pipe:
-    omega from the body normal ``z ~ n(omega) = (0, -sin w, cos w)``, alpha
-    from the body x axis turned back to the top (exact for a small probe)."""
+def pose_from_rotation(r_pb: np.ndarray, probe: Probe | None = None, pipe: Pipe | None = None) -> tuple[float, float]:
+    """(alpha, omega) rad of the pose on the pipe nearest a body orientation R_PB.
+
+    Start (exact for a small probe): omega from the body normal
+    ``z ~ n(omega) = (0, -sin w, cos w)``, alpha from the body x axis turned
+    back to the top.  With the probe and pipe given, refined by Gauss-Newton
+    on the rotation between ``R_PB(alpha, omega)`` and ``r_pb`` (a long
+    probe's contacts pitch it by tens of degrees).
+    """
     z = r_pb[:, 2]
     omega = math.atan2(-z[1], z[2])
     c, s = math.cos(omega), math.sin(omega)
@@ -216,4 +221,19 @@ def pose_from_rotation(r_pb: np.ndarray) -> tuple[float, float]:
     x = r_pb[:, 0]
     x0 = np.array([x[0], c * x[1] + s * x[2], -s * x[1] + c * x[2]])
     alpha = math.atan2(x0[1], x0[0])
+    if probe is not None and pipe is not None:
+        h = 1e-6
+
+        def resid(a: float, w: float) -> np.ndarray:
+            m = body_rotation(a, w, probe, pipe).T @ r_pb
+            return 0.5 * np.array([m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]])
+
+        for _ in range(8):
+            r0 = resid(alpha, omega)
+            jac = np.stack([(resid(alpha + h, omega) - r0) / h, (resid(alpha, omega + h) - r0) / h], -1)
+            step = np.linalg.lstsq(jac, -r0, rcond=None)[0]
+            alpha, omega = alpha + float(step[0]), omega + float(step[1])
+            if float(np.abs(step).max()) < 1e-10:
+                break
+        alpha = math.atan2(math.sin(alpha), math.cos(alpha))
     return alpha, omega % (2 * math.pi)

@@ -428,7 +428,7 @@ class Estimator:
         if not usable:
             return False
         elapsed = self._carrier.elapsed_s if self._carrier is not None else 0.0
-        carried_std = (2.0 + 1.0 * elapsed) * DEG  # gyro integration through the lift
+        carried_std = (1.0 + 0.5 * elapsed) * DEG  # gyro integration through the lift
         readings = {s: b.accel[k, s] for s in usable}
         # the reading's error now: noise, vibration, |f| - g, jitter
         mag = max(abs(float(np.linalg.norm(b.accel[k, s])) - self.g) for s in usable)
