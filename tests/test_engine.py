@@ -249,8 +249,10 @@ def test_wrong_configured_incline_is_flagged_after_a_sweep():
 
     rot = on_pipe(lambda t: np.full_like(t, 90 * DEG), omega, PROBE, pipe_true)
     spec = StreamSpec(7.0, rot, pipe_true=pipe_true, gyro_noise_dps=0.05)
-    poses, _, eng = run(build_stream(spec), config_tree(heading_hint_deg=90.0))
+    poses, ev, eng = run(build_stream(spec), config_tree(heading_hint_deg=90.0))
     assert eng.estimator.stats["incline_estimate_deg"] == pytest.approx(4.0, abs=0.3)
+    said = [e for e in ev if e["event"] == "incline_mismatch"]
+    assert len(said) == 1 and said[0]["configured_deg"] == 0.0 and said[0]["estimated_deg"] == pytest.approx(4.0, abs=0.3)
     assert "incline_mismatch" in poses[-1]["flags"] and poses[-1]["quality"] == "degraded"
     tree = config_tree(heading_hint_deg=90.0)
     tree["pipe"]["incline_deg"] = 4.0

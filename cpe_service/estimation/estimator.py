@@ -164,6 +164,7 @@ class Estimator:
         self._rates_measured = False
         self._rate_window = [0.0, 0, 0]
         self._incline_flagged = False
+        self._incline_event: dict[str, Any] | None = None
         self._reacquire = False
         self._t_s = 0.0
         self.stats: dict[str, Any] = {
@@ -406,7 +407,11 @@ class Estimator:
                 events.append(ev)
         if not self._placed_once:
             return None
-        return self._pose(t_s, usable, flags)
+        pose = self._pose(t_s, usable, flags)
+        if self._incline_event is not None:
+            events.append(self._incline_event)
+            self._incline_event = None
+        return pose
 
     def _current_rotation_or_none(self) -> np.ndarray | None:
         return None if self._carrier is None else self._carrier.r_pb
@@ -779,6 +784,14 @@ class Estimator:
             self.stats["incline_estimate_deg"] = round(math.degrees(rep.incline_rad), 3)
             if rep.mismatch:
                 flags.append("incline_mismatch")
+                if not self._incline_flagged:
+                    self._incline_flagged = True
+                    self._incline_event = make_event(
+                        t_s, "incline_mismatch",
+                        estimated_deg=round(math.degrees(rep.incline_rad), 2),
+                        std_deg=round(math.degrees(rep.std_rad or 0.0), 2),
+                        configured_deg=round(math.degrees(self.pipe.incline_rad), 2),
+                    )
         if quality == "ok" and (
             len(usable) < len(self.sensor_ids) or "saturated" in flags or "no_gyro" in flags or "data_gap" in flags
             or self._gated_s > 0.1 or "incline_mismatch" in flags
