@@ -125,7 +125,7 @@ class Estimator:
         self._heading_hint = config.heading_hint_rad
         self._build_geometry(Probe(config.track_m, config.length_m), Pipe(config.od_m, config.incline_rad))
         self.encoders = EncoderTracker(config.track_m)
-        self.incline = InclineEstimator(config.incline_rad, self.g)
+        self.incline = InclineEstimator(config.incline_rad, self.g, accel_bias_std=self.p["accel_bias_std_mps2"])
         self._t0_us: int | None = None
         self._pending: deque = deque()
         self._seq = 0

@@ -42,6 +42,7 @@ class InclineEstimator:
         min_rate_rad_s: least |omega_dot| used.
         min_sweep_rad: |omega| travel needed before an estimate is reported.
         tolerance_rad: a difference above max(tolerance, 3 sigma) is a mismatch.
+        accel_bias_std: residual accelerometer offset (m/s^2): sets a floor on sigma.
     """
 
     def __init__(
@@ -51,7 +52,9 @@ class InclineEstimator:
         min_rate_rad_s: float = math.radians(4.0),
         min_sweep_rad: float = math.radians(45.0),
         tolerance_rad: float = math.radians(1.0),
+        accel_bias_std: float = 0.0,
     ) -> None:
+        self.bias_floor = accel_bias_std / g  # rad: an offset along the axis reads as incline
         self.configured = float(configured_rad)
         self.g = float(g)
         self.min_rate = float(min_rate_rad_s)
@@ -91,6 +94,6 @@ class InclineEstimator:
         var = max(self._s2 / self._w - mean * mean, 0.0)
         est = math.asin(max(-1.0, min(1.0, mean)))
         # effective sample count of neighbouring bins is lower (correlated); be conservative
-        std = math.sqrt(var / max(self._n / 10.0, 1.0)) / max(math.cos(est), 1e-3)
+        std = math.sqrt(var / max(self._n / 10.0, 1.0) + self.bias_floor**2) / max(math.cos(est), 1e-3)
         mismatch = abs(est - self.configured) > max(self.tol, 3.0 * std)
         return InclineReport(est, std, self._swept, mismatch)
