@@ -24,9 +24,7 @@ import sim
 from cpe_service.config import config_from_dict, load_config
 from cpe_service.engine import Engine
 
-SAMPLE = Path("/work/shared/vectors/sample_capture")
-if not SAMPLE.exists():
-    SAMPLE = Path(__file__).resolve().parents[1] / "docs" / "vectors" / "sample_capture"
+from .shared_vectors import SAMPLE
 
 
 def process(capture: bytes, cfg) -> list[dict]:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -25,11 +24,12 @@ from cpe_service.geometry import (
     specific_force_jacobian,
 )
 
-VECTORS = Path("/work/shared/vectors/forward_model.jsonl")
-if not VECTORS.exists():  # a copy inside the repository, when published
-    VECTORS = Path(__file__).parent / "data" / "forward_model.jsonl"
+from .shared_vectors import VECTORS as _VECTOR_DIR
 
-ROWS = [json.loads(line) for line in VECTORS.read_text().splitlines() if line.strip()] if VECTORS.exists() else []
+VECTORS = _VECTOR_DIR / "forward_model.jsonl"
+
+ROWS = [json.loads(line) for line in VECTORS.read_text().splitlines() if line.strip()]
+assert len(ROWS) == 402, f"{VECTORS}: expected 402 forward-model cases, found {len(ROWS)}"
 
 
 def _row_id(row: dict) -> str:

@@ -14,9 +14,7 @@ from cpe_service.config import load_config
 from cpe_service.engine import Engine
 from cpe_service.records import POSE_FIELDS, read_poses
 
-SAMPLE = Path("/work/shared/vectors/sample_capture")
-if not SAMPLE.exists():  # the repository's copy
-    SAMPLE = Path(__file__).resolve().parents[1] / "docs" / "vectors" / "sample_capture"
+from .shared_vectors import SAMPLE
 CAPTURE = SAMPLE / "capture.bin"
 CONFIG = SAMPLE / "cpe.toml"
 

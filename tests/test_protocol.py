@@ -6,7 +6,6 @@ import json
 import math
 import struct
 import zlib
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,9 +15,7 @@ from hypothesis import strategies as st
 from cpe_service.errors import ProtocolError
 from drivers import protocol as P
 
-VECTORS = Path("/work/shared/vectors")
-if not VECTORS.exists():  # the repo's own copy, when published
-    VECTORS = Path(__file__).resolve().parents[1] / "docs" / "vectors"
+from .shared_vectors import VECTORS
 PACKETS = [json.loads(line) for line in (VECTORS / "protocol_packets.jsonl").read_text().splitlines() if line.strip()]
 DROP_COUNTERS = ("crc_errors", "framing_errors", "bad_length", "bad_version", "unknown_type")
 

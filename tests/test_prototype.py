@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -11,9 +10,7 @@ from cpe_service.config import load_config
 from cpe_service.prototype import PrototypeUKF, average_bins, process_capture
 
 G = 9.80665
-SAMPLE = Path("/work/shared/vectors/sample_capture")
-if not SAMPLE.exists():  # a copy inside the repository, when published
-    SAMPLE = Path(__file__).resolve().parents[1] / "vectors" / "sample_capture"
+from .shared_vectors import SAMPLE
 
 
 def small_probe_reading(alpha_deg, omega_deg):

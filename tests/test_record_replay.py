@@ -15,9 +15,9 @@ from pathlib import Path
 import pytest
 import serial
 
-SAMPLE = Path("/work/shared/vectors/sample_capture/capture.bin")
-if not SAMPLE.exists():
-    SAMPLE = Path(__file__).resolve().parents[1] / "docs" / "vectors" / "sample_capture" / "capture.bin"
+from .shared_vectors import SAMPLE as _SAMPLE_DIR
+
+SAMPLE = _SAMPLE_DIR / "capture.bin"
 
 CPE = [sys.executable, "-m", "cpe_service"]
 

@@ -4,7 +4,6 @@ itself; the truth the coverage and estimation tests rely on is right."""
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -196,10 +195,11 @@ def test_ovality_and_axis_error_parameters():
     assert np.abs(a - np.eye(3)).max() > 0.002
 
 
-SAMPLE = Path("/work/shared/vectors/sample_capture/capture.bin")
+from .shared_vectors import SAMPLE as _SAMPLE_DIR  # noqa: E402
+
+SAMPLE = _SAMPLE_DIR / "capture.bin"
 
 
-@pytest.mark.skipif(not SAMPLE.exists(), reason="reference sample capture not available")
 def test_stream_structure_mirrors_the_reference_sample(results):
     """Same packet cadence as the independent simulation in vectors/sample_capture."""
 

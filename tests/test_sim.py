@@ -333,12 +333,10 @@ def _gyro_vs_truth_rates(capture: bytes, truth: dict) -> np.ndarray:
 def test_gyro_sign_conventions_match_the_reference_sample():
     """The independent simulation in vectors/sample_capture and ours agree: at alpha ~ 0 on the
     pipe, gyro z = dalpha/dt and gyro x = domega/dt (right-handed about the normal and +X)."""
-    from pathlib import Path
+    from .shared_vectors import SAMPLE as ref_dir
 
-    ref_dir = Path("/work/shared/vectors/sample_capture")
     expected = np.array([[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
-    if ref_dir.exists():
-        ref = _gyro_vs_truth_rates((ref_dir / "capture.bin").read_bytes(), sim.read_truth_csv((ref_dir / "truth.csv").read_text()))
-        np.testing.assert_allclose(ref, expected, atol=0.06)
+    ref = _gyro_vs_truth_rates((ref_dir / "capture.bin").read_bytes(), sim.read_truth_csv((ref_dir / "truth.csv").read_text()))
+    np.testing.assert_allclose(ref, expected, atol=0.06)
     res = sim.simulate("axial-tracks", seed=0)
     np.testing.assert_allclose(_gyro_vs_truth_rates(res.capture, res.truth), expected, atol=0.06)

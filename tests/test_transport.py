@@ -7,7 +7,6 @@ import socket
 import threading
 import time
 import tty
-from pathlib import Path
 
 import pytest
 
@@ -17,9 +16,9 @@ from drivers.capture import CaptureWriter, timed_frames
 from drivers.file_capture import parse_file_url
 from drivers.protocol import Decoder, encode_imu, encode_status
 
-SAMPLE = Path("/work/shared/vectors/sample_capture/capture.bin")
-if not SAMPLE.exists():
-    SAMPLE = Path(__file__).resolve().parents[1] / "docs" / "vectors" / "sample_capture" / "capture.bin"
+from .shared_vectors import SAMPLE as _SAMPLE_DIR
+
+SAMPLE = _SAMPLE_DIR / "capture.bin"
 
 
 def _stream(n: int, period_us: int = 10_000, t0: int = 0) -> bytes:
