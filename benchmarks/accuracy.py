@@ -36,9 +36,9 @@ from pathlib import Path
 
 import _common as bc
 
-SAMPLE_DIR = Path("/work/shared/vectors/sample_capture")
-if not SAMPLE_DIR.is_dir():  # a copy inside the repository, when published
-    SAMPLE_DIR = bc.ROOT / "vectors" / "sample_capture"
+SAMPLE_DIR = bc.ROOT.parent / "shared" / "vectors" / "sample_capture"
+if not SAMPLE_DIR.is_dir():  # the copy the tests keep
+    SAMPLE_DIR = bc.ROOT / "tests" / "vectors" / "sample_capture"
 SKIP = {"calibration"}
 
 HEADERS = [
