@@ -32,7 +32,6 @@ import argparse
 import math
 import time
 import traceback
-from pathlib import Path
 
 import _common as bc
 
