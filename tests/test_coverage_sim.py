@@ -65,7 +65,6 @@ def _check_against_meta(rec: dict, meta: dict, od_mm: float, cell_deg: float, to
     assert len(overlap_warnings) == 1 and overlap_warnings[0].endswith(f"between tracks {a} and {b}")
     # the gap: between the upper edge of the first and the lower edge of the second, within one cell
     lower, upper = truth[a - 1], truth[b - 1]
-    r = od_mm / 2.0
     length_m = (lower["axial_max_mm"] - lower["axial_min_mm"]) / 1000.0
     hi_lower = [lower["omega_max_deg"] - max(0.0, lower["drift_deg_per_m"] * length_m), lower["omega_max_deg"]]
     lo_upper = [upper["omega_min_deg"], upper["omega_min_deg"] + upper["drift_deg_per_m"] * length_m]
