@@ -16,7 +16,6 @@ import time
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
 
 from .client import Coverage, Event, Liveliness, Pose, Status
 from .geometry import clock_string

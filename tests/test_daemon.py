@@ -9,7 +9,6 @@ subscriber, SIGTERM within 1 s with the recording flushed, systemd notifications
 from __future__ import annotations
 
 import math
-import os
 import signal
 import socket
 import sys
