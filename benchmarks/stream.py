@@ -40,6 +40,7 @@ import argparse
 import os
 import queue
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -147,6 +148,28 @@ class Writer:
         self._stop.set()
 
 
+# --------------------------------------------------------------------------- processes
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 nobody listens on right now."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout: float = 5.0) -> None:
+    """Send ``sig`` to ``proc`` (by its PID) and wait; SIGKILL it if it does not exit."""
+    if proc.poll() is not None:
+        return
+    proc.send_signal(sig)
+    try:
+        proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait(5)
+
+
 # --------------------------------------------------------------------------- /proc sampling
 
 
@@ -197,7 +220,6 @@ def machine_load() -> str:
 
 def run_rate(odr_hz: float, minutes: float, port: int, tmp: Path, warmup_s: float = 5.0) -> dict:
     from cpe_service.config import write_config
-    from tests.stream_support import free_port, stop  # noqa: F401  (stop: SIGTERM, then kill by PID)
 
     master, slave = os.openpty()
     tty.setraw(slave)
@@ -300,8 +322,6 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     if a.subscriber:
         return subscriber_main(*a.subscriber)
-
-    from tests.stream_support import free_port
 
     rows = []
     with tempfile.TemporaryDirectory(prefix="cpe-bench-") as d:
