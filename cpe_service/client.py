@@ -552,16 +552,17 @@ class Stream:
             yield rec
 
     def close(self) -> None:
-        """Stop the stream; a blocked iteration ends."""
+        """Stop the stream: records not yet taken are discarded and a blocked
+        iteration ends."""
         self.subscription.close()
         if self._owns_client:
             self.subscription.client.close()
-        while True:
+        while True:  # drop what is buffered, so nothing is delivered after close
             try:
-                self._q.put_nowait(_END)
-                break
-            except queue.Full:
                 self._q.get_nowait()
+            except queue.Empty:
+                break
+        self._q.put_nowait(_END)
 
     def __enter__(self) -> Stream:
         return self
