@@ -54,12 +54,18 @@ class SerialDevice(Device):
         try:
             self._set_timeout(timeout)
             first = self._port.read(1)
-            if not first:
-                return b""
-            waiting = self._port.in_waiting
-            return first + self._port.read(waiting) if waiting else first
         except (serial.SerialException, OSError) as exc:
             raise DeviceLost(f"serial device {self.url} lost: {exc}") from exc
+        if not first:
+            return b""
+        try:
+            waiting = self._port.in_waiting
+            rest = self._port.read(waiting) if waiting else b""
+        except (serial.SerialException, OSError):
+            # The device went away after the first byte (a socket at EOF reads as
+            # "waiting"): keep the byte already read; the next read reports the loss.
+            return first
+        return first + rest
 
     def _write_internal(self, data: bytes) -> None:
         try:

@@ -139,6 +139,10 @@ def test_socket_url_reads_a_tcp_stream():
     def serve():
         conn, _ = server.accept()
         with conn:
+            # pyserial's socket:// empties its input when it opens (reset_input_buffer):
+            # a bridge that sent before the open completed would lose those bytes, as
+            # a real one does.  Start once the client is open.
+            time.sleep(0.5)
             for i in range(0, len(payload), 1000):
                 conn.sendall(payload[i : i + 1000])
             time.sleep(0.3)
