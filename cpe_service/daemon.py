@@ -51,6 +51,7 @@ COMMAND_TIMEOUT_S = 3.0
 FEED_RETRY_S = 0.0015  # a feed without a pose is retried this much later (see Daemon._schedule_feed)
 FEED_LEAD_S = 0.0005  # after a pose, the next feed is due this much before a filter period has passed
 RESTART_AFTER_S = 0.3  # bytes without poses after a seq backstep: the device restarted
+COVERAGE_BATCH_S = 0.1  # the coverage map is painted in batches of this much device time, after publishing
 
 
 class _Rate:
@@ -155,10 +156,26 @@ class Daemon:
         return self._submit("grid", {})
 
     def _coverage_map(self) -> Any:
-        cov = getattr(self._engine, "coverage", None)
+        cov = self._engine.coverage
         if cov is None:
             raise EstimationError("this daemon keeps no coverage map")
+        self._update_coverage(0.0)  # what is queued comes before the command
         return cov
+
+    def _update_coverage(self, min_interval_s: float = COVERAGE_BATCH_S) -> None:
+        """Paint the coverage map with the poses queued since the last batch and publish
+        the coverage events it gives."""
+        try:
+            out = self._engine.update_coverage(min_interval_s)
+        except Exception as exc:  # resilience boundary, as in _process
+            self.counters["engine_errors"] += 1
+            self._log.error("coverage_error", error=repr(exc))
+            return
+        if out.events:
+            self._publisher.publish_events(out.events)
+            self.counters["events"] += len(out.events)
+        if out.coverage_changed:
+            self._coverage_pending = True
 
     def _run_command(self, command: str, args: dict[str, Any], replay: bool = False) -> dict[str, Any]:
         """A control command, on the loop's thread (the engine is not thread-safe).
@@ -182,15 +199,13 @@ class Daemon:
             self._coverage_pending = True
             return {"events": [e.get("event") for e in events]}
         if command == "set_pipe_od":
-            setter = getattr(eng, "set_pipe_od", None) or eng.estimator.set_pipe_od
-            setter(args["od_mm"])
+            eng.estimator.set_pipe_od(args["od_mm"])
             return {"od_mm": args["od_mm"]}
         if command == "set_heading_hint":
             eng.estimator.set_heading_hint(args["heading_deg"])
             return {"heading_deg": args["heading_deg"]}
         if command == "still_capture":
-            capture = getattr(eng, "still_capture", None) or eng.estimator.still_capture
-            event = capture()  # the still_capture event (with its pose); EstimationError when not still
+            event = eng.still_capture()  # the still_capture event (with its pose); EstimationError when not still
             self._publisher.publish_events([event])
             self.counters["events"] += 1
             return {k: v for k, v in event.items() if k not in ("event",)}
@@ -305,7 +320,7 @@ class Daemon:
     def _process(self, data: bytes, now: float) -> bool:
         """Feed the engine and publish what it produces; True when poses came out."""
         try:
-            out = self._engine.feed(data)
+            out = self._engine.feed(data, defer_coverage=True)
         except Exception as exc:  # the daemon's resilience boundary: whatever one chunk provokes
             # (a malformed record reaching a bug) is logged and counted; the next chunk goes on.
             self.counters["engine_errors"] += 1
@@ -328,8 +343,7 @@ class Daemon:
         if out.events:
             self._publisher.publish_events(out.events)
             self.counters["events"] += len(out.events)
-        if out.coverage_changed:
-            self._coverage_pending = True
+        self._update_coverage()
         self._watch_for_restart(data, bool(out.poses), now)
         return bool(out.poses)
 
@@ -339,8 +353,7 @@ class Daemon:
         late until device time passes where it was.  A ``seq`` backstep followed by
         ``RESTART_AFTER_S`` of bytes without a pose starts a new stream (see
         :meth:`_restart_stream`).  A duplicated packet is a backstep too, but the poses go on."""
-        decoder = getattr(self._engine, "decoder", None)
-        backsteps = int(getattr(decoder, "counters", {}).get("seq_backsteps", 0))
+        backsteps = int(self._engine.decoder.counters.get("seq_backsteps", 0))
         self._chunks_since_back += 1
         if backsteps > self._backsteps:
             self._backsteps = backsteps
@@ -364,8 +377,9 @@ class Daemon:
         from .engine import Engine
 
         old = self._engine
-        cov = getattr(old, "coverage", None)
+        cov = old.coverage
         if cov is not None:
+            self._update_coverage(0.0)  # the old stream's last poses
             events = list(cov.new_track() or [])
             if events:
                 self._publisher.publish_events(events)
@@ -388,11 +402,8 @@ class Daemon:
 
     def _flush_engine(self, now: float) -> None:
         """End of a finite stream (a file capture): the last filter updates."""
-        flush = getattr(self._engine, "flush", None)
-        if flush is None:
-            return
         try:
-            out = flush()
+            out = self._engine.flush()
         except Exception as exc:  # resilience boundary, as in _process
             self._log.error("engine_error", error=repr(exc), at="flush")
             return
@@ -408,11 +419,11 @@ class Daemon:
     def _publish_coverage(self) -> None:
         if not self._coverage_pending or not self._publisher.coverage_due():
             return
-        if getattr(self._engine, "coverage", None) is None:
+        if self._engine.coverage is None:
             self._coverage_pending = False
             return
         try:
-            record = self._engine.coverage_record() if hasattr(self._engine, "coverage_record") else self._engine.coverage.record()
+            record = self._engine.coverage_record()
         except Exception as exc:  # resilience boundary, as in _process
             self._log.error("coverage_error", error=repr(exc))
             return
@@ -423,14 +434,14 @@ class Daemon:
         """The ``status`` message body."""
         now = time.monotonic() if now is None else now
         eng = self._engine
-        decoder = getattr(eng, "decoder", None)
-        info = getattr(decoder, "device_info", None)
+        decoder = eng.decoder
+        info = decoder.device_info
         pose = self._last_pose or {}
         counters = dict(self.counters)
-        counters.update({f"decoder_{k}": v for k, v in dict(getattr(decoder, "counters", {}) or {}).items()})
+        counters.update({f"decoder_{k}": v for k, v in decoder.counters.items()})
         if self._publisher is not None:
             counters.update({f"published_{k}": v for k, v in self._publisher.counters.items()})
-        est_stats = getattr(getattr(eng, "estimator", None), "stats", None)
+        est_stats = eng.estimator.stats
         return {
             "version": __version__,
             "uptime_s": round(now - self._started, 3),
@@ -439,7 +450,7 @@ class Daemon:
                 "state": self.state,
                 "simulated": self.config.simulated,
                 "info": _plain(info) if info is not None else None,
-                "flags": sorted(getattr(decoder, "flags", ()) or ()),
+                "flags": sorted(decoder.flags),
             },
             "recording": str(self.config["device"]["record"]) or None,
             "counters": counters,

@@ -51,31 +51,58 @@ class Engine:
             else:
                 self.coverage = CoverageMap(config)
         self.bytes_in = 0
+        # Poses and events queued for the coverage map by deferred feeds.
+        self._cov_poses: list[dict[str, Any]] = []
+        self._cov_events: list[dict[str, Any]] = []
 
-    def feed(self, data: bytes) -> Output:
-        """Decode a chunk of the device's byte stream and process what it completes."""
+    def feed(self, data: bytes, *, defer_coverage: bool = False) -> Output:
+        """Decode a chunk of the device's byte stream and process what it completes.
+
+        With ``defer_coverage`` the poses and events are only queued for the
+        coverage map, which :meth:`update_coverage` then runs: the daemon publishes
+        the poses first and paints the map in batches, off the latency path.
+        """
         self.bytes_in += len(data)
         records = self.decoder.feed(data)
         poses, events = self.estimator.feed(records)
-        return self._finish(poses, events)
+        return self._finish(poses, events, defer_coverage)
 
     def flush(self) -> Output:
-        """End of stream: emit the last updates."""
+        """End of stream: emit the last updates (and run any queued coverage)."""
         poses, events = self.estimator.flush()
-        return self._finish(poses, events)
+        return self._finish(poses, events, False)
 
-    def _finish(self, poses: list[dict[str, Any]], events: list[dict[str, Any]]) -> Output:
+    def update_coverage(self, min_interval_s: float = 0.0) -> Output:
+        """Run the coverage map over what deferred feeds queued, once the queued poses
+        span ``min_interval_s`` of device time (or any event is queued).  Returns the
+        coverage events (``poses`` empty) and whether the coverage changed."""
+        if self.coverage is None or not (self._cov_poses or self._cov_events):
+            return Output()
+        if not self._cov_events and min_interval_s > 0:
+            span = self._cov_poses[-1]["t_s"] - self._cov_poses[0]["t_s"]
+            if span < min_interval_s:
+                return Output()
+        poses, events = self._cov_poses, self._cov_events
+        self._cov_poses, self._cov_events = [], []
+        produced = list(self.coverage.update(poses, events))
+        return Output([], produced, bool(getattr(self.coverage, "changed", bool(poses))))
+
+    def _finish(self, poses: list[dict[str, Any]], events: list[dict[str, Any]], defer: bool) -> Output:
         if "no_device_info" in self.decoder.flags:
             for p in poses:
                 if "no_device_info" not in p["flags"]:
                     p["flags"].append("no_device_info")
                     if p["quality"] == "ok":
                         p["quality"] = "degraded"
-        changed = False
+        out = Output(poses, events, False)
         if self.coverage is not None and (poses or events):
-            events = events + list(self.coverage.update(poses, events))
-            changed = bool(getattr(self.coverage, "changed", bool(poses)))
-        return Output(poses, events, changed)
+            self._cov_poses.extend(poses)
+            self._cov_events.extend(events)
+            if not defer:
+                cov = self.update_coverage()
+                out.events = events + cov.events
+                out.coverage_changed = cov.coverage_changed
+        return out
 
     def still_capture(self) -> dict[str, Any]:
         """The ``control`` command's still capture (see :meth:`Estimator.still_capture`)."""

@@ -52,6 +52,9 @@ class SerialDevice(Device):
 
     def _read_internal(self, timeout: float | None) -> bytes:
         try:
+            if timeout == 0:  # poll without reconfiguring the port's timeout (a termios call)
+                waiting = self._port.in_waiting
+                return self._port.read(waiting) if waiting else b""
             self._set_timeout(timeout)
             first = self._port.read(1)
         except (serial.SerialException, OSError) as exc:
