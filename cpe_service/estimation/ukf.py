@@ -29,6 +29,7 @@ filterpy is imported when a filter is built (it pulls in scipy.stats).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -78,6 +79,72 @@ def state_mean(sigmas: np.ndarray, wm: np.ndarray) -> np.ndarray:
         x[i] = math.atan2(float(wm @ np.sin(sigmas[:, i])), float(wm @ np.cos(sigmas[:, i])))
     x[0] = x[0] % TWO_PI
     return x
+
+
+def residual_rows(sigmas: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """Row-wise :func:`residual_x`: sigmas (N, 6) minus x (6,), angles wrapped."""
+    d = sigmas - x
+    d[:, :2] = wrap_pi(d[:, :2])
+    return d
+
+
+def fx_rows(x: np.ndarray, dt: float, rates: np.ndarray | None = None) -> np.ndarray:
+    """:meth:`PoseFilter._fx` on every row of x (N, 6) at once."""
+    y = x.copy()
+    if rates is None:
+        # x_k+1 = x_k + dt * xdot_k
+        y[:, 0:2] = x[:, 0:2] + dt * x[:, 2:4]
+    else:
+        # xdot_k+1 = u_k+1 - b_k ; x_k+1 = x_k + dt * (xdot_k + xdot_k+1) / 2
+        new = rates - x[:, 4:6]
+        y[:, 0:2] = x[:, 0:2] + 0.5 * dt * (x[:, 2:4] + new)
+        y[:, 2:4] = new
+    y[:, 0] %= TWO_PI
+    y[:, 1] = wrap_pi(y[:, 1])
+    return y
+
+
+def circular_ut(sigmas, wm, wc, noise_cov=None, mean_fn=None, residual_fn=None):
+    """filterpy's ``unscented_transform`` for this state, without its loop over sigma points:
+    x = state_mean(sigmas), P = sum_i Wc_i r_i r_i^T + Q with r_i the wrapped residuals."""
+    x = state_mean(sigmas, wm)
+    r = residual_rows(sigmas, x)
+    # P = R^T diag(Wc) R + Q
+    cov = (r.T * wc) @ r
+    if noise_cov is not None:
+        cov = cov + noise_cov
+    return x, cov
+
+
+@functools.lru_cache(maxsize=None)
+def _filter_classes():
+    """filterpy's sigma points and UKF with their per-sigma-point Python loops done as
+    array operations for this state (same equations, same attributes).  Built on
+    first use: filterpy is imported lazily."""
+    from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+    class CircularSigmaPoints(MerweScaledSigmaPoints):
+        def sigma_points(self, x, P):
+            # chi_0 = x ; chi_k = x + U_k ; chi_n+k = x - U_k  (U: upper Cholesky of (lambda + n) P)
+            n = self.n
+            lambda_ = self.alpha**2 * (n + self.kappa) - n
+            u = np.linalg.cholesky((lambda_ + n) * np.asarray(P, dtype=float)).T
+            x = np.asarray(x, dtype=float)
+            sigmas = np.concatenate([x[None, :], x + u, x - u])
+            sigmas[:, 0] %= TWO_PI
+            sigmas[:, 1] = wrap_pi(sigmas[:, 1])
+            return sigmas
+
+    class CircularUKF(UnscentedKalmanFilter):
+        def compute_process_sigmas(self, dt, fx=None, **fx_args):
+            # chi_f = f(chi, dt) for every sigma point at once
+            self.sigmas_f = fx_rows(self.points_fn.sigma_points(self.x, self.P), dt, **fx_args)
+
+        def cross_variance(self, x, z, sigmas_f, sigmas_h):
+            # Pxz = sum_i Wc_i (chi_f,i - x)(h_i - z)^T
+            return (residual_rows(sigmas_f, x).T * self.Wc) @ (sigmas_h - z)
+
+    return CircularSigmaPoints, CircularUKF
 
 
 def chi2_quantile(dof: int, z_sigma: float) -> float:
@@ -178,16 +245,15 @@ class PoseFilter:
         g: float = STANDARD_GRAVITY,
         gate_sigma: float = 4.0,
     ) -> None:
-        from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
-
+        sigma_points, ukf_class = _filter_classes()
         self.probe = probe
         self.pipe = pipe
         self.mounts = {k: np.asarray(v, dtype=float) for k, v in mounts.items()}
         self.g = float(g)
         self.gate_sigma = float(gate_sigma)
         self.rate_map = RateMap(probe, pipe)
-        points = MerweScaledSigmaPoints(DIM_X, alpha=1.0, beta=2.0, kappa=0.0, subtract=_sigma_subtract)
-        self.ukf = UnscentedKalmanFilter(
+        points = sigma_points(DIM_X, alpha=1.0, beta=2.0, kappa=0.0, subtract=_sigma_subtract)
+        self.ukf = ukf_class(
             dim_x=DIM_X,
             dim_z=6,
             dt=0.01,
@@ -301,7 +367,7 @@ class PoseFilter:
             q[2, 2] = q[3, 3] = var
             q[0, 2] = q[2, 0] = q[1, 3] = q[3, 1] = 0.5 * dt * var
             self.ukf.Q = q
-            self.ukf.predict(dt=dt, rates=rates)
+            self.ukf.predict(dt=dt, UT=circular_ut, rates=rates)
         else:
             var = accel_std**2
             # white angular acceleration: discrete Wiener process
@@ -309,7 +375,7 @@ class PoseFilter:
             q[0, 2] = q[2, 0] = q[1, 3] = q[3, 1] = dt**3 / 2.0 * var
             q[2, 2] = q[3, 3] = dt**2 * var
             self.ukf.Q = q
-            self.ukf.predict(dt=dt)
+            self.ukf.predict(dt=dt, UT=circular_ut)
         self.ukf.P = 0.5 * (self.ukf.P + self.ukf.P.T)
         return off
 
