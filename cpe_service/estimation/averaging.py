@@ -163,29 +163,35 @@ class Averager:
         a_ok = ((flags & FLAG_ACCEL_VALID) != 0) & ((flags & FLAG_ACCEL_SATURATED) == 0)
         g_ok = (flags & FLAG_GYRO_VALID) != 0
         sat = (flags & FLAG_ACCEL_SATURATED) != 0
-        # calibration per sample: corrected = M (raw - bias)
-        corr = np.einsum("nij,nj->ni", self.matrix[sensor], accel - self.bias[sensor])
-        count = lambda w: np.bincount(cell, weights=w, minlength=ncell)  # noqa: E731
-        n_tot = np.bincount(cell, minlength=ncell)
-        n_a = count(a_ok.astype(float))
-        n_g = count(g_ok.astype(float))
-        wa = a_ok.astype(float)
-        wg = g_ok.astype(float)
-        s1 = np.stack([count(corr[:, i] * wa) for i in range(3)], -1)
-        s2 = np.stack([count(corr[:, i] ** 2 * wa) for i in range(3)], -1)
-        gs = np.stack([count(gyro[:, i] * wg) for i in range(3)], -1)
+        # calibration per sample: corrected = M (raw - bias), one matrix per sensor
+        corr = np.where(
+            (sensor == 0)[:, None],
+            (accel - self.bias[0]) @ self.matrix[0].T,
+            (accel - self.bias[1]) @ self.matrix[1].T,
+        )
+        wa = a_ok.astype(float)[:, None]
+        wg = g_ok.astype(float)[:, None]
+        rawf = raw.astype(float)
+        # Every per-cell sum at once: S = onehot(cell) @ Q, Q's columns being
+        # [1, a_ok, g_ok, sat, corr*wa (3), corr^2*wa (3), gyro*wg (3), raw (3), raw^2 (3)].
+        q = np.concatenate(
+            [np.ones((len(cell), 1)), wa, wg, sat.astype(float)[:, None], corr * wa, corr**2 * wa, gyro * wg, rawf, rawf**2],
+            axis=1,
+        )
+        onehot = np.zeros((ncell, len(cell)))
+        onehot[cell, np.arange(len(cell))] = 1.0
+        s = onehot @ q
+        n_tot, n_a, n_g, n_sat = s[:, 0], s[:, 1], s[:, 2], s[:, 3]
+        s1, s2, gs = s[:, 4:7], s[:, 7:10], s[:, 10:13]
         with np.errstate(invalid="ignore", divide="ignore"):
             mean = s1 / n_a[:, None]
             var = np.maximum(s2 / n_a[:, None] - mean**2, 0.0).mean(-1)
             gmean = gs / n_g[:, None]
         var = np.where(n_a > 0, var, np.nan)
-        n_sat = count(sat.astype(float))
-        # frozen: every raw accel value in the cell equal (max == min) with >= 2 samples
-        rmax = np.full((ncell, 3), np.iinfo(np.int64).min)
-        rmin = np.full((ncell, 3), np.iinfo(np.int64).max)
-        np.maximum.at(rmax, cell, raw)
-        np.minimum.at(rmin, cell, raw)
-        frozen = (n_tot >= 2) & np.all(rmax == rmin, axis=-1)
+        # frozen: >= 2 samples and every raw accel value in the cell equal, i.e.
+        # n sum(x^2) - (sum x)^2 == 0 on each axis (exact: integer counts, sums < 2^53)
+        spread = n_tot[:, None] * s[:, 16:19] - s[:, 13:16] ** 2
+        frozen = (n_tot >= 2) & np.all(spread == 0, axis=-1)
         idx = np.arange(first, last + 1, dtype=np.int64)
         t_c = self.t0_us + (idx + 0.5) * self.period_us
         return Bins(
@@ -193,7 +199,7 @@ class Averager:
             t_us=t_c,
             n_accel=n_a.reshape(nb, 2).astype(np.int64),
             n_gyro=n_g.reshape(nb, 2).astype(np.int64),
-            n_total=n_tot.reshape(nb, 2),
+            n_total=n_tot.reshape(nb, 2).astype(np.int64),
             accel=mean.reshape(nb, 2, 3),
             accel_var=var.reshape(nb, 2),
             gyro=gmean.reshape(nb, 2, 3),
