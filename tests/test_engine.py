@@ -269,7 +269,8 @@ def test_index_while_still_makes_a_still_capture():
     pose = caps[0]["pose"]
     assert abs(ang_err(pose["omega_deg"], 250.0)) < 0.05 and abs(ang_err(pose["alpha_deg"], -20.0)) < 0.1
     assert 0 < pose["omega_std_deg"] < 0.5 and caps[0]["duration_s"] > 1.0
-    assert poses[-1]["track"] == 1 and poses[-1]["scanning"] is True
+    # scan start opens track 1, the index button track 2 (numbered as the coverage record)
+    assert poses[-1]["track"] == 2 and poses[-1]["scanning"] is True
     # the control command: same thing on demand
     ev2 = eng.still_capture()
     assert ev2["event"] == "still_capture" and abs(ang_err(ev2["pose"]["omega_deg"], 250.0)) < 0.05

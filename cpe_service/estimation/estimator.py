@@ -312,7 +312,8 @@ class Estimator:
         elif rec.code == _EVENT_SCAN_START:
             out.append(make_event(t_s, "scan_start"))
             self._scanning = True
-            self._track = 0 if self._track is None else self._track + 1
+            # numbered from 1, as the coverage record's tracks
+            self._track = 1 if self._track is None else self._track + 1
         elif rec.code == _EVENT_SCAN_STOP:
             out.append(make_event(t_s, "scan_stop"))
             self._scanning = False
