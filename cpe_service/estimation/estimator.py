@@ -52,7 +52,7 @@ from .acquisition import Acquirer, OrientationCarrier, rotation_angle
 from .averaging import Averager, Bins
 from .encoders import EncoderTracker
 from .incline import InclineEstimator
-from .ukf import PoseFilter, wrap_pi
+from .ukf import PoseFilter, bias_floor, wrap_pi
 
 log = logging.getLogger(__name__)
 
@@ -741,10 +741,10 @@ class Estimator:
             log.debug("still capture failed: %s", exc)
             return None
         sensors = tuple(sorted(readings))
-        save = self.filter.ukf.x.copy()
-        self.filter.ukf.x = np.array([omega, alpha, 0.0, 0.0])
-        floor = self.filter.floor_cov(float(self.p["accel_bias_std_mps2"]), sensors)
-        self.filter.ukf.x = save
+        # the offsets' floor at the captured pose (the filter's own state is not touched)
+        floor = bias_floor(
+            omega, alpha, self.probe, self.pipe, [self.mounts[s] for s in sensors], float(self.p["accel_bias_std_mps2"]), self.g
+        )
         cov = cov + floor
         pose = self._make_pose(t_s, omega, alpha, cov, "ok", [], on_pipe=True, count=False)
         return make_event(
