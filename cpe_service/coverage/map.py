@@ -394,7 +394,9 @@ class CoverageMap:
                 tr.overlap_prev_mm = ov
         circ = self.circumference_mm
         a0, a1 = tr.f_arc
-        if a1 - a0 >= circ:
+        if not (math.isfinite(a0) and math.isfinite(a1)):
+            w0 = w1 = math.nan  # no forward sweep yet (only sideways steps): no clock range (null)
+        elif a1 - a0 >= circ:
             w0, w1 = 0.0, 360.0
         else:
             w0 = float(wrap_omega_deg(a0 * 360.0 / circ))
