@@ -208,6 +208,26 @@ def _no_heading(grid: np.ndarray, probe: Probe, pipe: Pipe) -> None:
     raise GeometryError(f"the probe cannot rest on three contacts at any heading: {reason}")
 
 
+def _lm_step(jac, rx, ry, rz, lam, eps):
+    """One damped Gauss-Newton (Levenberg-Marquardt) step on (alpha, omega).
+
+    ``jac`` = (dfx/da, dfy/da, dfz/da, dfx/dw, dfy/dw, dfz/dw), ``r`` the
+    residual f - target; plain arithmetic, so it serves Python floats (the
+    single solve) and arrays (the batch) alike.  Returns (d_alpha, d_omega).
+    """
+    ja0, ja1, ja2, jw0, jw1, jw2 = jac
+    # normal equations  (J^T J + lam diag(J^T J) + lam eps I) delta = -J^T r
+    h11 = ja0 * ja0 + ja1 * ja1 + ja2 * ja2
+    h22 = jw0 * jw0 + jw1 * jw1 + jw2 * jw2
+    h12 = ja0 * jw0 + ja1 * jw1 + ja2 * jw2
+    g1 = ja0 * rx + ja1 * ry + ja2 * rz
+    g2 = jw0 * rx + jw1 * ry + jw2 * rz
+    a11 = h11 + lam * (h11 + eps)
+    a22 = h22 + lam * (h22 + eps)
+    det = a11 * a22 - h12 * h12
+    return -(a22 * g1 - h12 * g2) / det, -(a11 * g2 - h12 * g1) / det
+
+
 def _gauss_newton(
     alpha: np.ndarray,
     omega: np.ndarray,
@@ -265,18 +285,7 @@ def _gauss_newton(
     for it in range(1, int(np.max(max_iter, initial=0)) + 1):
         if idx.size == 0:
             break
-        ja0, ja1, ja2, jw0, jw1, jw2 = jac
-        # normal equations  (J^T J + lam diag(J^T J) + lam eps I) delta = -J^T r
-        h11 = ja0 * ja0 + ja1 * ja1 + ja2 * ja2
-        h22 = jw0 * jw0 + jw1 * jw1 + jw2 * jw2
-        h12 = ja0 * jw0 + ja1 * jw1 + ja2 * jw2
-        g1 = ja0 * rx + ja1 * ry + ja2 * rz
-        g2 = jw0 * rx + jw1 * ry + jw2 * rz
-        a11 = h11 + lam * (h11 + eps)
-        a22 = h22 + lam * (h22 + eps)
-        det = a11 * a22 - h12 * h12
-        da = -(a22 * g1 - h12 * g2) / det
-        dw = -(a11 * g2 - h12 * g1) / det
+        da, dw = _lm_step(jac, rx, ry, rz, lam, eps)
         jac_n, sx, sy, sz, c_n, _ = evaluate(a + da, w + dw, bx, by, bz)
         acc = c_n <= cost
         a = np.where(acc, a + da, a)
@@ -327,18 +336,7 @@ def _gn_point(a: float, w: float, b: tuple[float, float, float], consts: tuple, 
     eps = 1e-9 * g * g
     lam = 1e-6
     for it in range(1, max_iter + 1):
-        ja0, ja1, ja2, jw0, jw1, jw2 = o[3:9]
-        # normal equations  (J^T J + lam diag(J^T J) + lam eps I) delta = -J^T r
-        h11 = ja0 * ja0 + ja1 * ja1 + ja2 * ja2
-        h22 = jw0 * jw0 + jw1 * jw1 + jw2 * jw2
-        h12 = ja0 * jw0 + ja1 * jw1 + ja2 * jw2
-        g1 = ja0 * rx + ja1 * ry + ja2 * rz
-        g2 = jw0 * rx + jw1 * ry + jw2 * rz
-        a11 = h11 + lam * (h11 + eps)
-        a22 = h22 + lam * (h22 + eps)
-        det = a11 * a22 - h12 * h12
-        da = -(a22 * g1 - h12 * g2) / det
-        dw = -(a11 * g2 - h12 * g1) / det
+        da, dw = _lm_step(o[3:9], rx, ry, rz, lam, eps)
         o2 = _kernel(cos(a + da), sin(a + da), cos(w + dw), sin(w + dw), *consts, sqrt, _pick)
         sx, sy, sz = o2[0] - bx, o2[1] - by, o2[2] - bz
         c2 = sx * sx + sy * sy + sz * sz
