@@ -151,6 +151,8 @@ class Estimator:
         self._still_ema: dict[int, np.ndarray] = {}
         self._wd_prev: float | None = None  # previous omega_dot, rad/s
         self._wdd = 0.0  # omega_ddot smoothed over 30 ms, rad/s^2
+        # the heading secant of the consider term: (sensors, alpha, omega, half-width, unit vector or None)
+        self._secant: tuple | None = None
         self.lever_m = config.imu_lever_m
         self._still = _Still()
         self._still_capture_pending = False
@@ -493,6 +495,31 @@ class Estimator:
         self.stats["lifts"] += 1
         return make_event(t_s, "lifted", reason=reason)
 
+    def _heading_secant(self, usable, al: float, om: float, dl: float) -> np.ndarray | None:
+        """Unit direction in which the stacked readings change with the heading over
+        al +- dl (rad), or None where it is not defined.  Recomputed when the pose
+        moves by more than 0.05 deg or the half-width by more than 5 %: it is a
+        direction for the consider term, and moves slowly."""
+        c = self._secant
+        tol = 0.05 * DEG
+        if (
+            c is not None
+            and c[0] == usable
+            and abs(float(wrap_pi(al - c[1]))) < tol
+            and abs(float(wrap_pi(om - c[2]))) < tol
+            and abs(dl - c[3]) < 0.05 * c[3]
+        ):
+            return c[4]
+        u = None
+        f3, _, ok = reading_and_jacobian(np.array([al - dl, al + dl]), om, self.probe, self.pipe, self.g)
+        if bool(np.all(ok)):
+            v = np.concatenate([(f3[1] - f3[0]) @ self.mounts[s] for s in usable])
+            nv = float(np.linalg.norm(v))
+            if nv > 1e-9:
+                u = v / nv
+        self._secant = (usable, al, om, dl, u)
+        return u
+
     def _filter_step(self, usable, b, k, w_body, mag_err, quasi_static, z_parts, t_s, events, flags) -> None:
         f = self.filter
         p = self.p
@@ -555,17 +582,12 @@ class Estimator:
         # (a secant, not the tangent: at 12:00 a long probe sees the heading
         # only at second order, and the tangent is zero there)
         dl = min(max(math.sqrt(max(float(f.P[1, 1]), 0.0)), 0.2 * DEG), 20.0 * DEG)
-        al = float(f.x[1])
-        f3, _, ok = reading_and_jacobian(np.array([al - dl, al + dl]), float(f.x[0]), self.probe, self.pipe, self.g)
-        if bool(np.all(ok)):
-            u = np.concatenate([(f3[1] - f3[0]) @ self.mounts[s] for s in usable])
-            nu = float(np.linalg.norm(u))
-            if nu > 1e-9:
-                u /= nu
-                # while the probe stays put the offsets' projection does not change at
-                # all: the window grows with the time still
-                n_corr = (float(p["accel_bias_corr_s"]) + min(self._still.time_s, 60.0)) * self.rate_hz
-                r_mat += float(p["accel_bias_std_mps2"]) ** 2 * n_corr * np.outer(u, u)
+        u = self._heading_secant(usable, float(f.x[1]), float(f.x[0]), dl)
+        if u is not None:
+            # while the probe stays put the offsets' projection does not change at
+            # all: the window grows with the time still
+            n_corr = (float(p["accel_bias_corr_s"]) + min(self._still.time_s, 60.0)) * self.rate_hz
+            r_mat += float(p["accel_bias_std_mps2"]) ** 2 * n_corr * np.outer(u, u)
         self.stats["updates"] += 1
         try:
             res = f.update(z, usable, r_mat)
