@@ -89,6 +89,11 @@ lies near a fold: twins are close, and the hint's starts are refined to MAX_ITER
 EXACT_FIT = 1e-13
 """A residual below this fraction of g is an exact fit: the iteration stops."""
 
+ACCEPT_FIT = 1e-9
+"""A start that runs out of iterations still converged if its residual is below
+this fraction of g (far below any sensor's noise; seen at folds, where the steps
+run along a flat valley)."""
+
 STEP_TOL = 1e-10
 """rad: the iteration stops when a step is smaller than this (Gauss-Newton
 converges quadratically on exact readings, so the error left is ~STEP_TOL^2)."""
@@ -297,7 +302,9 @@ def _gauss_newton(
         # stop: a tiny accepted step or an exact fit; or no step reduces the
         # cost (a minimum to working precision)
         fin = (np.hypot(da, dw) < STEP_TOL) | (acc & (cost < floor)) | (lam > 1e12)
-        conv = fin
+        # out of iterations (a fold: long steps along a flat valley), a fit within
+        # ACCEPT_FIT g is exact for any purpose
+        conv = fin | ((it >= cap) & (cost < (ACCEPT_FIT * g) ** 2))
         fin = fin | (it >= cap)
         if np.any(fin):
             f_idx = idx[fin]
@@ -352,7 +359,8 @@ def _gn_point(a: float, w: float, b: tuple[float, float, float], consts: tuple, 
             lam *= 10.0
             if lam > 1e12:  # no step reduces the cost: a minimum to working precision
                 return a, w, cost, o[3:9], it, True
-    return a, w, cost, o[3:9], max_iter, False
+    # out of iterations (a fold: long steps along a flat valley); a fit this close is exact
+    return a, w, cost, o[3:9], max_iter, cost < (ACCEPT_FIT * g) ** 2
 
 
 ROOT_GRID = 72

@@ -233,3 +233,16 @@ def test_batch_per_row_hint_and_empty():
     assert np.max(_ang_err_deg(other.omega_rad, -w)) < 1e-6
     empty = inverse.solve_batch(np.zeros((0, 3)), RIG, pipe)
     assert empty.alpha_rad.shape == (0,) and empty.cov.shape == (0, 2, 2)
+
+
+def test_fold_fit_out_of_iterations_is_accepted():
+    """Found by hypothesis in CI: a tiny probe on an inclined 60 mm pipe, where the
+    steps run along a flat valley and the iteration cap comes before STEP_TOL; the
+    fit is exact to 2e-12 m/s^2 and must be returned, not refused."""
+    probe = Probe(track_m=0.001875, length_m=0.0140625)
+    pipe = Pipe(od_m=0.06, incline_rad=0.4363323129985824)
+    f = specific_force(0.0, 0.0, probe, pipe)  # the fold at (alpha, omega) = (0, 0)
+    res = inverse.solve(f, probe, pipe, heading_hint=0.0, sigma=1e-6)
+    assert _ang_err_deg(res.omega_rad, 0.0) < 1e-3
+    again = specific_force(res.alpha_rad, res.omega_rad, probe, pipe)
+    assert np.abs(again - f).max() < 1e-7
