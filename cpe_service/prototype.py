@@ -83,8 +83,11 @@ class PrototypeUKF:
         q_rps2: float = 1.0,
         g: float = STANDARD_GRAVITY,
     ) -> None:
-        from filterpy.common import Q_discrete_white_noise
-        from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+        from .estimation.filterpy_import import filterpy_common, filterpy_kalman
+
+        Q_discrete_white_noise = filterpy_common().Q_discrete_white_noise
+        kalman = filterpy_kalman()
+        MerweScaledSigmaPoints, UnscentedKalmanFilter = kalman.MerweScaledSigmaPoints, kalman.UnscentedKalmanFilter
 
         if rate_hz <= 0 or accel_noise_mps2 <= 0 or q_rps2 <= 0:
             raise EstimationError("the prototype UKF needs positive rate, noise and process noise")

@@ -24,7 +24,8 @@ rad, rad/s, rad/s, rad/s, rad/s):
 * Innovation gating: an update whose normalized innovation squared exceeds
   the chi-square quantile of ``gate_sigma`` is rejected (taps, pushes).
 
-filterpy is imported when a filter is built (it pulls in scipy.stats).
+filterpy is imported when a filter is built, without scipy.stats
+(:mod:`cpe_service.estimation.filterpy_import`).
 """
 
 from __future__ import annotations
@@ -121,7 +122,10 @@ def _filter_classes():
     """filterpy's sigma points and UKF with their per-sigma-point Python loops done as
     array operations for this state (same equations, same attributes).  Built on
     first use: filterpy is imported lazily."""
-    from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+    from .filterpy_import import filterpy_kalman
+
+    kalman = filterpy_kalman()
+    MerweScaledSigmaPoints, UnscentedKalmanFilter = kalman.MerweScaledSigmaPoints, kalman.UnscentedKalmanFilter
 
     class CircularSigmaPoints(MerweScaledSigmaPoints):
         def sigma_points(self, x, P):

@@ -1,0 +1,77 @@
+"""filterpy is imported without scipy.stats, and nothing of filterpy is lost by it.
+
+Each check runs in a fresh interpreter: whether scipy.stats is loaded is a
+property of the whole process.
+"""
+
+import json
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+
+def _run(code: str) -> dict:
+    out = subprocess.run(
+        [sys.executable, "-c", textwrap.dedent(code)], capture_output=True, text=True, timeout=60, check=False
+    )
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def test_building_the_pose_filter_does_not_load_scipy_stats():
+    got = _run(
+        """
+        import json, sys
+        import numpy as np
+        from cpe_service.estimation.ukf import _filter_classes
+        from cpe_service.prototype import PrototypeUKF
+        points_cls, ukf_cls = _filter_classes()
+        PrototypeUKF()
+        print(json.dumps({"stats": "scipy.stats" in sys.modules, "ukf": ukf_cls.__mro__[1].__module__,
+                          "placeholder_left": type(sys.modules.get("filterpy.stats")).__name__}))
+        """
+    )
+    assert got == {"stats": False, "ukf": "filterpy.kalman.UKF", "placeholder_left": "NoneType"}
+
+
+def test_filterpy_stats_still_works_after_the_deferred_import():
+    got = _run(
+        """
+        import json, sys
+        import numpy as np
+        from cpe_service.estimation.filterpy_import import filterpy_kalman
+        kalman = filterpy_kalman()
+        ukf = kalman.UnscentedKalmanFilter(dim_x=1, dim_z=1, dt=1.0, fx=lambda x, dt: x, hx=lambda x: x,
+                                           points=kalman.MerweScaledSigmaPoints(1, 0.1, 2.0, 0.0))
+        ukf.predict(); ukf.update(np.array([0.5]))
+        before = "scipy.stats" in sys.modules
+        ll = float(ukf.log_likelihood)          # filterpy.stats.logpdf, loaded now
+        import filterpy
+        via_package = float(filterpy.stats.gaussian(1.0, 2.0, 3.0))
+        import filterpy.stats
+        from scipy.stats import multivariate_normal
+        expect = float(multivariate_normal.logpdf(ukf.y, cov=ukf.S))
+        print(json.dumps({"before": before, "after": "scipy.stats" in sys.modules, "ll": ll, "expect": expect,
+                          "gaussian": via_package, "real": type(filterpy.stats).__name__,
+                          "norm": hasattr(filterpy.stats, "norm")}))
+        """
+    )
+    assert got["before"] is False and got["after"] is True
+    assert got["ll"] == pytest.approx(got["expect"], rel=1e-12)
+    assert got["gaussian"] == pytest.approx(0.19496965572274114, rel=1e-12)
+    assert got["real"] == "module" and got["norm"] is True
+
+
+def test_an_already_imported_filterpy_is_used_as_it_is():
+    got = _run(
+        """
+        import json, sys
+        import filterpy.kalman
+        from cpe_service.estimation.filterpy_import import filterpy_kalman
+        print(json.dumps({"same": filterpy_kalman() is filterpy.kalman,
+                          "stats": type(sys.modules["filterpy.stats"]).__name__}))
+        """
+    )
+    assert got == {"same": True, "stats": "module"}
