@@ -267,3 +267,23 @@ def test_first_scan_stop_keeps_what_was_painted_before_it():
     (tr,) = cmap.record()["tracks"]
     assert tr["axial_max_mm"] == pytest.approx(poses[149]["axial_mm"], abs=3.0)
     assert tr["open"] is False
+
+
+def test_ended_tracks_drop_their_bands_once_the_next_track_has_ended():
+    # a long inspection must not hold every track's per-cell bands: only the last ended
+    # track's are still needed (for the overlap of the next one)
+    specs = [TrackSpec(100.0 + k * _spacing_deg(10.0), backward=k % 2 == 1) for k in range(5)]
+    cmap = _map()
+    feed(cmap, *scan(specs, seed=5))
+    tracks = cmap.tracks
+    assert len(tracks) == 5 and not any(t.open for t in tracks)
+    assert [t.axial_band is not None for t in tracks] == [False, False, False, False, True]
+    ov = [t["overlap_prev_mm"] for t in cmap.record()["tracks"]]
+    assert ov[0] is None and all(o == pytest.approx(10.0, abs=1.0) for o in ov[1:])
+    # the next track still measures its overlap against the last one
+    more = [TrackSpec(100.0 + 5 * _spacing_deg(10.0), backward=True)]
+    poses, events = scan(more, seed=6)
+    t0 = cmap.last_pose["t_s"] + 5.0
+    feed(cmap, [dict(p, t_s=p["t_s"] + t0) for p in poses], [dict(e, t_s=e["t_s"] + t0) for e in events])
+    assert cmap.record()["tracks"][5]["overlap_prev_mm"] == pytest.approx(10.0, abs=1.0)
+    assert [t.axial_band is not None for t in cmap.tracks] == [False] * 5 + [True]

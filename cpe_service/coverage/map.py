@@ -382,6 +382,9 @@ class CoverageMap:
         tr.open = False
         t_s = tr.t_end_s if tr.t_end_s is not None else (self._t_last or 0.0)
         self._check_track(tr, t_s, out, final=True)
+        prev = self._prev_of(tr)
+        if prev is not None:
+            prev.release_bands()  # its overlap with this track is final: no later track measures against it
         out.append({"t_s": t_s, "event": "track_ended", **self._track_record(tr)})
         self.changed = True
         self._announce_gaps(t_s, out)

@@ -199,6 +199,12 @@ class Track:
         self.axial_band.add_edges(u0, v0, u1, v1, bits)
         self.arc_band.add_edges(v0, u0, v1, u1, bits)
 
+    def release_bands(self) -> None:
+        """Drop the per-cell bands (a few kB): kept only while a later track may still
+        measure its overlap against this one.  Extents, drift and overlap stay."""
+        self.axial_band = None
+        self.arc_band = None
+
     @property
     def painted(self) -> bool:
         return self.index is not None
