@@ -24,7 +24,7 @@ Latency is reported two ways:
 CPU is the daemon's user+system time over the measured window, as a share of one
 core, beside the engine's own share on the same stream (offline); memory is the
 resident set (MiB), sampled every 2 s (``growth`` compares the last quarter of the
-run with the second quarter).
+run with the second quarter; runs of 5 minutes or more also print the mean of each sixth).
 
 Usage::
 
@@ -307,6 +307,10 @@ def run_rate(odr_hz: float, minutes: float, port: int, tmp: Path, warmup_s: floa
         "rss_start": float(sw[0, 2]),
         "rss_max": float(np.max(sw[:, 2])),
         "rss_growth": rss_q4 - rss_q2,
+        "rss_timeline": [
+            (float((part[-1, 0] - sw[0, 0]) / 60.0), float(np.mean(part[:, 2])))
+            for part in np.array_split(sw, 6) if len(part)
+        ],
         "frames": writer.frames_written,
         "engine": _engine_share_or_nan(odr_hz),
         "load": load_before,
@@ -341,6 +345,10 @@ def main(argv: list[str] | None = None) -> int:
             f"{r['p50']:7.2f} {r['p99']:8.2f} {r['max']:8.2f} | {r['age_p50']:6.1f} {r['age_p99']:6.1f} | "
             f"{r['cpu']:10.1f} {r['engine']:7.1f} | {r['rss_start']:7.1f} {r['rss_max']:7.1f} {r['rss_growth']:+8.1f} | {r['load']}"
         )
+    for r in rows:
+        if r["minutes"] >= 5:
+            marks = "  ".join(f"{m:4.1f} min {v:6.1f}" for m, v in r["rss_timeline"])
+            print(f"  2x{r['odr']:.0f} Hz RSS MiB, mean of each sixth of the run up to: {marks}")
     print("engine: the decoder+estimator+coverage alone on the same stream in 10 ms chunks (offline), the floor under 'daemon'")
     print("goals: pipeline p99 <= 10 ms; <= 25 % of one core at 2x1600 Hz; <= 120 MB resident (read as MiB), no growth")
     for r in rows:
