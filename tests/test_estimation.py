@@ -319,3 +319,16 @@ def test_acquisition_without_readings_raises():
     acq = Acquirer(PROBE, PIPE, MOUNTS, STANDARD_GRAVITY, 0.0)
     with pytest.raises(EstimationError):
         acq.acquire({}, 0.01)
+
+
+def test_carried_orientation_sigma_grows_with_time_and_angle_turned():
+    # var = var0 + (b t)^2 + q t + (k theta)^2: a 90 deg turn over 1 s with a 0.3 % scale error
+    carrier = OrientationCarrier(np.eye(3), var_rad2=(0.2 * DEG) ** 2)
+    assert carrier.std_rad(0.01 * DEG, 0.0, 0.003) == pytest.approx(0.2 * DEG)
+    for _ in range(100):
+        carrier.rotate(np.array([0.0, 0.0, math.pi / 2]), 0.01)
+    assert carrier.turned_rad == pytest.approx(math.pi / 2)
+    want = math.sqrt((0.2 * DEG) ** 2 + (0.01 * DEG * 1.0) ** 2 + 1e-8 * 1.0 + (0.003 * math.pi / 2) ** 2)
+    assert carrier.std_rad(0.01 * DEG, 1e-8, 0.003) == pytest.approx(want)
+    # well under the degree a hand's carry used to be credited with
+    assert carrier.std_rad(0.01 * DEG, 1e-8, 0.003) < 0.4 * DEG

@@ -35,18 +35,40 @@ def _exp_so3(v: np.ndarray) -> np.ndarray:
 
 
 class OrientationCarrier:
-    """Body orientation R_PB carried by the gyroscope while off the pipe model."""
+    """Body orientation R_PB carried by the gyroscope while off the pipe model.
 
-    def __init__(self, r_pb: np.ndarray) -> None:
+    Args:
+        r_pb: the orientation at the start (the filter's pose at the lift).
+        var_rad2: variance (rad^2) of that orientation's angles at the start
+            (the filter's, 0 when unknown).
+    """
+
+    def __init__(self, r_pb: np.ndarray, var_rad2: float = 0.0) -> None:
         self.r_pb = np.array(r_pb, dtype=float)
         self.elapsed_s = 0.0
+        self.turned_rad = 0.0  # integral of |w| dt: what scale and cross-axis errors act on
+        self.var0_rad2 = max(float(var_rad2), 0.0)
 
     def rotate(self, w_body: np.ndarray, dt: float) -> None:
         """Integrate a body rate (rad/s) over dt (s): R <- R exp([w dt]x)."""
-        self.r_pb = self.r_pb @ _exp_so3(np.asarray(w_body, dtype=float) * dt)
+        w = np.asarray(w_body, dtype=float)
+        self.r_pb = self.r_pb @ _exp_so3(w * dt)
         u, _, vt = np.linalg.svd(self.r_pb)  # re-orthonormalize
         self.r_pb = u @ vt
         self.elapsed_s += dt
+        self.turned_rad += float(np.linalg.norm(w)) * dt
+
+    def std_rad(self, bias_std_radps: float, noise_var_rad2ps: float, scale_error: float) -> float:
+        """1-sigma (rad) of the carried orientation's angles: the start's, the
+        residual rate offset integrated over the elapsed time, the gyro noise
+        (a random walk: ``noise_var_rad2ps`` rad^2 per s) and the scale and
+        cross-axis error (fraction) of the angle turned.
+
+        ``var = var0 + (b t)^2 + q t + (k theta)^2``
+        """
+        t = self.elapsed_s
+        var = self.var0_rad2 + (bias_std_radps * t) ** 2 + noise_var_rad2ps * t + (scale_error * self.turned_rad) ** 2
+        return math.sqrt(var)
 
 
 class Acquirer:

@@ -210,10 +210,10 @@ class Estimator:
     def set_pipe_od(self, mm: float) -> None:
         """Change the pipe's outer diameter; the pose is re-acquired."""
         pipe = Pipe(float(mm) * 1e-3, self.pipe.incline_rad)
-        carried = self._current_rotation()
+        carried = self._carrier_from_filter() if self.mode == "on" else None  # on the old pipe
         self._build_geometry(self.probe, pipe)
         if self.mode == "on":
-            self._carrier = OrientationCarrier(carried) if carried is not None else None
+            self._carrier = carried
             self._reacquire = True
 
     def _current_rotation(self) -> np.ndarray | None:
@@ -348,7 +348,8 @@ class Estimator:
         if gap > 0:
             flags.append("data_gap")
             if gap > float(self.p["reacquire_after_s"]) and self.mode == "on":
-                self._carrier = OrientationCarrier(body_rotation(self.filter.x[1], self.filter.x[0], self.probe, self.pipe))
+                # the probe may have turned while nothing came in
+                self._carrier = self._carrier_from_filter(min_std_rad=1.0 * DEG)
                 self._reacquire = True
         usable = tuple(
             s for s in self.sensor_ids if self._health[s].fault is None and b.n_accel[k, s] > 0
@@ -436,7 +437,7 @@ class Estimator:
         if not usable:
             return False
         elapsed = self._carrier.elapsed_s if self._carrier is not None else 0.0
-        carried_std = (1.0 + 0.5 * elapsed) * DEG  # gyro integration through the lift
+        carried_std = self._carried_std()
         readings = {s: b.accel[k, s] for s in usable}
         # the reading's error now: noise, vibration, |f| - g, jitter
         mag = max(abs(float(np.linalg.norm(b.accel[k, s])) - self.g) for s in usable)
@@ -461,7 +462,8 @@ class Estimator:
             # pose on the pipe; but the gyroscope carried its orientation: on the
             # pipe the two agree.
             mismatch = rotation_angle(body_rotation(alpha, omega, self.probe, self.pipe), carried)
-            if mismatch > max(8.0 * DEG, 3.0 * carried_std):
+            # (a tolerance for the in-air test, wider than the carried orientation's sigma)
+            if mismatch > max(8.0 * DEG, 3.0 * (1.0 + 0.5 * elapsed) * DEG):
                 self.stats["placements_refused"] += 1
                 return False
         init_std = float(self.p["acquire_std_deg"]) * DEG
@@ -487,8 +489,28 @@ class Estimator:
         )
         return True
 
+    def _carrier_from_filter(self, min_std_rad: float = 0.0) -> OrientationCarrier:
+        """The gyroscope carries the filter's pose from here, with the filter's
+        variance of the two angles (the clock angle's with the offsets' floor),
+        at least ``min_std_rad`` (a filter that diverged, a gap without data)."""
+        f = self.filter
+        floor = f.floor_cov(float(self.p["accel_bias_std_mps2"]), self.sensor_ids)
+        var = max(float(f.P[0, 0] + floor[0, 0] + f.P[1, 1]), min_std_rad**2)
+        return OrientationCarrier(body_rotation(f.x[1], f.x[0], self.probe, self.pipe), min(var, (20.0 * DEG) ** 2))
+
+    def _carried_std(self) -> float:
+        """1-sigma (rad) of the orientation the gyroscope carried (see
+        :meth:`OrientationCarrier.std_rad`): the filter's at the start, the
+        residual zero-rate offset over the time carried, the gyro noise and its
+        scale and cross-axis error of the angle turned."""
+        c = self._carrier
+        if c is None:
+            return 1.0 * DEG
+        noise_var = (float(self.p["gyro_noise_dps"]) * DEG) ** 2 * self.dt  # rad^2 per s
+        return c.std_rad(math.sqrt(self._bias_var_now), noise_var, float(self.p["gyro_scale_error"]))
+
     def _lift(self, t_s: float, reason: str) -> dict[str, Any]:
-        self._carrier = OrientationCarrier(body_rotation(self.filter.x[1], self.filter.x[0], self.probe, self.pipe))
+        self._carrier = self._carrier_from_filter()
         self.mode = "off"
         self._quiet_s = 0.0
         self._settle.clear()
@@ -621,7 +643,8 @@ class Estimator:
             flags.append("gated")
             if self._gated_s > float(p["reacquire_after_s"]) and quasi_static and rate < 5 * DEG:
                 # diverged: the readings are still and steady yet disagree with the filter
-                self._carrier = OrientationCarrier(body_rotation(f.x[1], f.x[0], self.probe, self.pipe))
+                # (whose variance is then no measure of its error)
+                self._carrier = self._carrier_from_filter(min_std_rad=1.0 * DEG)
                 self._reacquire = True
                 flags.append("reacquired")
 
