@@ -282,15 +282,21 @@ def specific_force_jacobian(
     return f_b, jac
 
 
-def _kernel(ca, sa, cw, sw, r, h, l, g0, gc, sqrt, where):
-    """Reading and exact Jacobian, component by component.
+def _where(cond, x, y):
+    """``np.where(cond, x, y)`` for :func:`_kernel` on arrays; on large arrays ``x``
+    itself where ``cond`` holds everywhere (every pose valid, the usual case: no copy)."""
+    if cond.size > 512 and cond.all():
+        return x
+    return np.where(cond, x, y)
 
-    Written once for numpy arrays (``sqrt=np.sqrt, where=np.where``) and for
-    Python floats (``math.sqrt`` and a conditional), so that the inverse
-    model's single-reading path runs without numpy overhead on the same
-    equations.  Returns ``(fx, fy, fz, dfx/da, dfy/da, dfz/da, dfx/dw, dfy/dw,
-    dfz/dw, valid)``; where ``valid`` is False the values are finite but
-    meaningless.
+
+def _pitch(ca, sa, r, h, l, sqrt, where):
+    """Pitch of the body x axis at the top of the pipe and its derivative along alpha.
+
+    The heading-only part of :func:`_kernel` (same equations, same argument
+    conventions): returns ``(q, p, dq/dalpha, dp/dalpha, valid)`` with
+    ``q = sin(pitch) = t / l`` and ``p = cos(pitch)``; on a level pipe with unit
+    gravity the reading at the top is ``(q, 0, p)``.
     """
     c2 = ca * ca
     s2 = sa * sa
@@ -319,6 +325,20 @@ def _kernel(ca, sa, cw, sw, r, h, l, g0, gc, sqrt, where):
     d_t = (-d_k * n + k * (d_zd + d_sq)) / (n * n)
     d_q = where(valid, d_t / l, 0.0)
     d_p = -q * d_q / p
+    return q, p, d_q, d_p, valid
+
+
+def _kernel(ca, sa, cw, sw, r, h, l, g0, gc, sqrt, where):
+    """Reading and exact Jacobian, component by component.
+
+    Written once for numpy arrays (``sqrt=np.sqrt``, ``where=np.where`` or
+    :func:`_where`) and for Python floats (``math.sqrt`` and a conditional),
+    so that the inverse model's single-reading path runs without numpy
+    overhead on the same equations.  Returns ``(fx, fy, fz, dfx/da, dfy/da, dfz/da, dfx/dw, dfy/dw,
+    dfz/dw, valid)``; where ``valid`` is False the values are finite but
+    meaningless.
+    """
+    q, p, d_q, d_p, valid = _pitch(ca, sa, r, h, l, sqrt, where)
     # G = Rx(omega)^T f_P = (g0, gc sw, gc cw)
     g1 = gc * sw
     g2 = gc * cw
@@ -376,7 +396,7 @@ def reading_and_jacobian(
     a = np.asarray(alpha, dtype=float)
     w = np.asarray(omega, dtype=float)
     shape = np.broadcast_shapes(a.shape, w.shape)
-    out = _kernel(np.cos(a), np.sin(a), np.cos(w), np.sin(w), *_kernel_constants(probe, pipe, g), np.sqrt, np.where)
+    out = _kernel(np.cos(a), np.sin(a), np.cos(w), np.sin(w), *_kernel_constants(probe, pipe, g), np.sqrt, _where)
     f_b = np.empty(shape + (3,))
     jac = np.empty(shape + (3, 2))
     for i in range(3):

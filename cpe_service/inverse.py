@@ -57,7 +57,17 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from .errors import EstimationError, GeometryError
-from .geometry import STANDARD_GRAVITY, Pipe, Probe, _kernel, _kernel_constants, contacts, reading_and_jacobian
+from .geometry import (
+    STANDARD_GRAVITY,
+    Pipe,
+    Probe,
+    _kernel,
+    _kernel_constants,
+    _pitch,
+    _where,
+    contacts,
+    reading_and_jacobian,
+)
 
 DEFAULT_SIGMA = 0.02
 """Per-axis accelerometer noise (1-sigma, m/s^2) assumed when none is given."""
@@ -256,69 +266,122 @@ def _gauss_newton(
             bool: the start points to refine (the others are left alone);
             max_iter (M,) iterations allowed per start.
     Returns:
-        alpha, omega, cost (M,) (m/s^2)^2, J (M, 3, 2) at the solution,
-        iterations (M,), converged (M,) bool.  Unused starts and starts where
-        the probe cannot rest get cost inf and converged False.
+        alpha, omega, cost (M,) (m/s^2)^2; J (6, U) m/s^2 per rad at the
+        solutions of the U used starts (in the order of ``flatnonzero(used)``;
+        rows dfx/da, dfy/da, dfz/da, dfx/dw, dfy/dw, dfz/dw, zero where the
+        probe cannot rest at the start); iterations (M,), converged (M,) bool.
+        Unused starts and starts where the probe cannot rest get cost inf and
+        converged False.
     """
     consts = _kernel_constants(probe, pipe, g)
     m = alpha.shape[0]
     out_a = np.asarray(alpha, dtype=float).copy()
     out_w = np.asarray(omega, dtype=float).copy()
     out_cost = np.full(m, np.inf)
-    out_jac = np.zeros((m, 6))
     out_it = np.zeros(m, dtype=int)
     out_conv = np.zeros(m, dtype=bool)
+    flat = np.flatnonzero(used)
+    out_jac = np.zeros((6, flat.size))
+    caps = np.broadcast_to(np.asarray(max_iter), (m,))[flat]
+    n_iter = int(np.max(max_iter, initial=0))
+    floor = (EXACT_FIT * g) ** 2
+    accept = (ACCEPT_FIT * g) ** 2
+    step_tol2 = STEP_TOL**2
+    eps = 1e-9 * g * g
+    done = []  # (positions in flat, alpha, omega, cost, *J, iterations, converged) of the starts that stopped
 
     def evaluate(a, w, bx, by, bz):
-        o = _kernel(np.cos(a), np.sin(a), np.cos(w), np.sin(w), *consts, np.sqrt, np.where)
+        o = _kernel(np.cos(a), np.sin(a), np.cos(w), np.sin(w), *consts, np.sqrt, _where)
         rx, ry, rz = o[0] - bx, o[1] - by, o[2] - bz
-        return o[3:9], rx, ry, rz, np.where(o[9], rx * rx + ry * ry + rz * rz, np.inf), o[9]
+        cost = rx * rx
+        cost += ry * ry
+        cost += rz * rz
+        valid = o[9]
+        if not valid.all():
+            cost[~valid] = np.inf
+        return list(o[3:9]), rx, ry, rz, cost, valid
 
-    idx = np.flatnonzero(used)
-    a, w = out_a[idx], out_w[idx]
-    rows = idx // per_row
-    bx, by, bz = target[rows, 0], target[rows, 1], target[rows, 2]
-    jac, rx, ry, rz, cost, valid = evaluate(a, w, bx, by, bz)
-    out_cost[idx] = cost
-    keep = valid
-    idx, a, w, bx, by, bz, rx, ry, rz, cost = (v[keep] for v in (idx, a, w, bx, by, bz, rx, ry, rz, cost))
-    jac = tuple(v[keep] for v in jac)
-    cap = np.broadcast_to(np.asarray(max_iter), (m,))[idx]
-    lam = np.full(idx.shape, 1e-6)
-    floor = (EXACT_FIT * g) ** 2
-    eps = 1e-9 * g * g
-    for it in range(1, int(np.max(max_iter, initial=0)) + 1):
-        if idx.size == 0:
-            break
+    def begin(lo: int, hi: int) -> list[np.ndarray]:
+        """Working state of the starts flat[lo:hi]: positions in flat, alpha, omega,
+        target (3), residual (3), cost, damping, iteration cap, J (6); the starts
+        where the probe cannot rest are left out (cost inf)."""
+        f = flat[lo:hi]
+        a, w = out_a[f], out_w[f]
+        rows = f // per_row
+        bx, by, bz = target[rows, 0], target[rows, 1], target[rows, 2]
+        jac, rx, ry, rz, cost, valid = evaluate(a, w, bx, by, bz)
+        out_cost[f] = cost
+        state = [np.arange(lo, hi), a, w, bx, by, bz, rx, ry, rz, cost, np.full(f.size, 1e-6), caps[lo:hi], *jac]
+        if not valid.all():
+            keep = np.flatnonzero(valid)
+            state = [v[keep] for v in state]
+        return state
+
+    def iterate(state: list[np.ndarray], it: int) -> list[np.ndarray]:
+        """Iteration ``it`` on the working state; the starts that stop leave it (to ``done``)."""
+        idx, a, w, bx, by, bz, rx, ry, rz, cost, lam, cap, *jac = state
         da, dw = _lm_step(jac, rx, ry, rz, lam, eps)
-        jac_n, sx, sy, sz, c_n, _ = evaluate(a + da, w + dw, bx, by, bz)
+        a_n, w_n = a + da, w + dw
+        jac_n, sx, sy, sz, c_n, _ = evaluate(a_n, w_n, bx, by, bz)
         acc = c_n <= cost
-        a = np.where(acc, a + da, a)
-        w = np.where(acc, w + dw, w)
-        rx, ry, rz = np.where(acc, sx, rx), np.where(acc, sy, ry), np.where(acc, sz, rz)
-        cost = np.where(acc, c_n, cost)
-        jac = tuple(np.where(acc, u, v) for u, v in zip(jac_n, jac))
-        lam = np.where(acc, np.maximum(lam * 0.1, 1e-12), lam * 10.0)
-        # stop: a tiny accepted step or an exact fit; or no step reduces the
-        # cost (a minimum to working precision)
-        fin = (np.hypot(da, dw) < STEP_TOL) | (acc & (cost < floor)) | (lam > 1e12)
+        lam_n = np.maximum(lam * 0.1, 1e-12)
+        rej = np.flatnonzero(~acc)
+        if rej.size:  # rejected steps: the point stays, the damping grows
+            for new, old in zip((a_n, w_n, sx, sy, sz, c_n, *jac_n), (a, w, rx, ry, rz, cost, *jac)):
+                new[rej] = old[rej]
+            lam_n[rej] = lam[rej] * 10.0
+        state = [idx, a_n, w_n, bx, by, bz, sx, sy, sz, c_n, lam_n, cap, *jac_n]
+        # stop: a tiny step (|delta| < STEP_TOL) or an accepted exact fit; or no
+        # step reduces the cost (a minimum to working precision)
+        da *= da
+        dw *= dw
+        da += dw
+        fin = (da < step_tol2) | (acc & (c_n < floor)) | (lam_n > 1e12)
         # out of iterations (a fold: long steps along a flat valley), a fit within
         # ACCEPT_FIT g is exact for any purpose
-        conv = fin | ((it >= cap) & (cost < (ACCEPT_FIT * g) ** 2))
-        fin = fin | (it >= cap)
-        if np.any(fin):
-            f_idx = idx[fin]
-            out_a[f_idx], out_w[f_idx], out_cost[f_idx] = a[fin], w[fin], cost[fin]
-            out_jac[f_idx] = np.stack([v[fin] for v in jac], -1)
-            out_it[f_idx] = it
-            out_conv[f_idx] = conv[fin]
-            live = ~fin
-            idx, a, w, bx, by, bz, rx, ry, rz, cost, lam, cap = (
-                v[live] for v in (idx, a, w, bx, by, bz, rx, ry, rz, cost, lam, cap)
-            )
-            jac = tuple(v[live] for v in jac)
-    # J (M, 3, 2): columns d/dalpha, d/domega
-    return out_a, out_w, out_cost, out_jac.reshape(m, 2, 3).transpose(0, 2, 1), out_it, out_conv
+        out = it >= cap
+        conv = fin | (out & (c_n < accept))
+        fin |= out
+        if not fin.any():
+            return state
+        f = np.flatnonzero(fin)
+        done.append((idx[f], a_n[f], w_n[f], c_n[f], *(v[f] for v in jac_n), it, conv[f]))
+        live = np.flatnonzero(~fin)
+        return [v[live] for v in state]
+
+    # the first iterations (most starts stop there) in chunks that stay in cache,
+    # then the few starts still running all together
+    first = min(GN_CHUNK_ITER, n_iter)
+    parts = []
+    for lo in range(0, flat.size, GN_CHUNK):
+        state = begin(lo, min(lo + GN_CHUNK, flat.size))
+        for it in range(1, first + 1):
+            if state[0].size == 0:
+                break
+            state = iterate(state, it)
+        parts.append(state)
+    state = [np.concatenate(v) for v in zip(*parts)] if len(parts) > 1 else parts[0] if parts else begin(0, 0)
+    for it in range(first + 1, n_iter + 1):
+        if state[0].size == 0:
+            break
+        state = iterate(state, it)
+    if done:  # the stopped starts, written once
+        pos = np.concatenate([d[0] for d in done])
+        for k in range(6):
+            out_jac[k, pos] = np.concatenate([d[4 + k] for d in done])
+        f_idx = flat[pos]
+        out_a[f_idx], out_w[f_idx], out_cost[f_idx] = (np.concatenate([d[k] for d in done]) for k in (1, 2, 3))
+        out_it[f_idx] = np.repeat([d[10] for d in done], [d[0].size for d in done])
+        out_conv[f_idx] = np.concatenate([d[11] for d in done])
+    return out_a, out_w, out_cost, out_jac, out_it, out_conv
+
+
+GN_CHUNK = 16384
+"""Start points per chunk in the first :data:`GN_CHUNK_ITER` iterations of the batch
+solver (keeps the working arrays in cache while most starts are still running)."""
+
+GN_CHUNK_ITER = 2
+"""Iterations run chunk by chunk before the remaining starts are merged."""
 
 
 def _pick(cond: bool, x: float, y: float) -> float:
@@ -418,6 +481,7 @@ def _root_starts(
     # where roots often sit are not grid points
     grid = -np.pi + (np.arange(ROOT_GRID) + GRID_PHASE) * (2.0 * np.pi / ROOT_GRID)
     level = Pipe(pipe.od_m)
+    shape_consts = _kernel_constants(probe, level, 1.0)[:3]  # (r, b/2, l)
     # on a level pipe with unit gravity at the top, f_B = (q, 0, p)
     unit, _, valid = reading_and_jacobian(grid, 0.0, probe, level, 1.0)
     if not np.any(valid):
@@ -426,8 +490,8 @@ def _root_starts(
     ca, sa = np.cos(grid), np.sin(grid)
     m0 = np.stack([p * ca, -sa, -q * ca])  # (3, G): h + |b| sin i = b @ m0
     m0_ext = np.concatenate([m0[:, -1:], m0, m0[:, :1]], axis=1)
-    ok = valid & np.roll(valid, -1)
-    edge = valid & ~(np.roll(valid, -1) & np.roll(valid, 1))
+    ok_col = (valid & np.roll(valid, -1))[:, None]
+    edge_cols = np.flatnonzero(valid & ~(np.roll(valid, -1) & np.roll(valid, 1)))
     si = np.sin(pipe.incline_rad)
     n = target.shape[0]
     alpha = np.zeros((n, MAX_ROOTS))
@@ -436,42 +500,48 @@ def _root_starts(
     clustered = np.zeros(n, dtype=bool)
     for lo in range(0, n, ROOT_CHUNK):
         b = target[lo : lo + ROOT_CHUNK]
-        norm = np.sqrt(np.einsum("ni,ni->n", b, b))[:, None]
-        # h on the grid with one wrapped column each side: h_prev, h, h_next are views
-        h_ext = b @ m0_ext
+        norm = np.sqrt(np.einsum("ni,ni->n", b, b))
+        # h on the grid, heading by heading (rows contiguous over the readings), with one
+        # wrapped heading each side: h_prev, h, h_next are views
+        h_ext = m0_ext.T @ b.T
         if si != 0.0:
             h_ext -= norm * si
-        h_prev, h, h_next = h_ext[:, :-2], h_ext[:, 1:-1], h_ext[:, 2:]
-        m_ext = np.abs(h_ext)
-        mag = m_ext[:, 1:-1]
-        sign_change = h_ext[:, :-1] * h_ext[:, 1:] < 0.0  # cell [j, j+1] of the extended grid
-        cross = ok & ((h == 0.0) | sign_change[:, 1:])
-        small = ok & (mag < NEAR_ROOT * norm)
+        h_prev, h, h_next = h_ext[:-2], h_ext[1:-1], h_ext[2:]
+        cross = ok_col & ((h == 0.0) | (h * h_next < 0.0))  # a root in the cell [j, j+1]
+        # |h| < NEAR_ROOT |b| is rare: the extrema tests run on those grid points only
+        lim = NEAR_ROOT * norm
+        c_s, r_s = np.divmod(np.flatnonzero(ok_col & (h < lim) & (h > -lim)), b.shape[0])
+        h_s, h_p, h_n = h[c_s, r_s], h_prev[c_s, r_s], h_next[c_s, r_s]
         # local extrema of h near zero: double roots or two roots in one cell
-        dip = small & ((h_prev - h) * (h_next - h) > 0.0)
-        near = small & (mag <= m_ext[:, :-2]) & (mag <= m_ext[:, 2:])
-        near &= ~(cross | np.roll(cross, 1, axis=-1))
-        # a solution next to a heading where the probe cannot rest is not bracketed
-        near |= edge & (mag < EDGE_ROOT * norm)
-        rows, cols = np.nonzero(cross | near)
+        dip_rows = r_s[(h_p - h_s) * (h_n - h_s) > 0.0]
+        m_s = np.abs(h_s)
+        near = (m_s <= np.abs(h_p)) & (m_s <= np.abs(h_n)) & ~(cross[c_s, r_s] | cross[c_s - 1, r_s])
+        pick = cross.T.copy()  # (readings, headings): the roots of a reading in heading order
+        pick[r_s[near], c_s[near]] = True
+        if edge_cols.size:
+            # a solution next to a heading where the probe cannot rest is not bracketed
+            c_e, r_e = np.nonzero(np.abs(h[edge_cols]) < EDGE_ROOT * norm)
+            pick[r_e, edge_cols[c_e]] = True
+        rows, cols = np.divmod(np.flatnonzero(pick), ROOT_GRID)
         rank = np.arange(rows.size) - np.searchsorted(rows, rows, side="left")
         keep = rank < MAX_ROOTS
         rows, cols, rank = rows[keep], cols[keep], rank[keep]
-        h0, h1 = h[rows, cols], h_next[rows, cols]
-        frac = np.where(cross[rows, cols] & (h0 != 0.0), h0 / np.where(h0 == h1, 1.0, h0 - h1), 0.0)
+        h0, h1 = h[cols, rows], h_next[cols, rows]
+        cross_rc = cross[cols, rows]
+        frac = np.where(cross_rc & (h0 != 0.0), h0 / np.where(h0 == h1, 1.0, h0 - h1), 0.0)
         step = 2.0 * np.pi / ROOT_GRID
         a_root = grid[cols] + frac * step
-        br = b[rows]
-        c_i = si * norm[rows, 0]
+        b0, b1, b2 = b[rows, 0], b[rows, 1], b[rows, 2]
+        c_i = si * norm[rows]
         # safeguarded Newton on h inside each bracket [left, right] (bisection when Newton leaves it)
-        bracketed = cross[rows, cols] & (h0 != 0.0)
+        bracketed = cross_rc & (h0 != 0.0)
         left, right, h_left = grid[cols], grid[cols] + step, h0
         for _ in range(newton):
-            unit_r, jac_r, _ = reading_and_jacobian(a_root, 0.0, probe, level, 1.0)
-            qr, pr, dq, dp = unit_r[:, 0], unit_r[:, 2], jac_r[:, 0, 0], jac_r[:, 2, 0]
+            # on the level pipe with unit gravity the top reading is (q, 0, p): the pitch alone
             car, sar = np.cos(a_root), np.sin(a_root)
-            hx = (pr * car) * br[:, 0] - sar * br[:, 1] - (qr * car) * br[:, 2] - c_i
-            dh = (dp * car - pr * sar) * br[:, 0] - car * br[:, 1] - (dq * car - qr * sar) * br[:, 2]
+            qr, pr, dq, dp, _ = _pitch(car, sar, *shape_consts, np.sqrt, _where)
+            hx = (pr * car) * b0 - sar * b1 - (qr * car) * b2 - c_i
+            dh = (dp * car - pr * sar) * b0 - car * b1 - (dq * car - qr * sar) * b2
             same = (hx > 0.0) == (h_left > 0.0)
             left, h_left = np.where(same, a_root, left), np.where(same, hx, h_left)
             right = np.where(same, right, a_root)
@@ -479,26 +549,26 @@ def _root_starts(
                 a_new = a_root - hx / dh
             inside = np.isfinite(a_new) & (a_new > left) & (a_new < right)
             a_root = np.where(bracketed & (hx != 0.0), np.where(inside, a_new, 0.5 * (left + right)), a_root)
-        unit_r, jac_r, _ = reading_and_jacobian(a_root, 0.0, probe, level, 1.0)
-        qr, pr, dq, dp = unit_r[:, 0], unit_r[:, 2], jac_r[:, 0, 0], jac_r[:, 2, 0]
         car, sar = np.cos(a_root), np.sin(a_root)
-        dh = (dp * car - pr * sar) * br[:, 0] - car * br[:, 1] - (dq * car - qr * sar) * br[:, 2]
+        qr, pr, dq, dp, _ = _pitch(car, sar, *shape_consts, np.sqrt, _where)
+        dh = (dp * car - pr * sar) * b0 - car * b1 - (dq * car - qr * sar) * b2
         # a root whose slope disagrees with the grid's secant over its cell (sign, or
         # more than a factor 2) shares the cell with other roots (a fold): refine
         # from the hint too
-        span = np.where(bracketed, h1 - h0, h1 - h_prev[rows, cols])
+        span = np.where(bracketed, h1 - h0, h1 - h_prev[cols, rows])
         width = np.where(bracketed, step, 2.0 * step)
         ratio = np.abs(dh) * width
-        folded = cross[rows, cols] & ((dh * span <= 0.0) | (ratio < 0.5 * np.abs(span)) | (ratio > 2.0 * np.abs(span)))
+        folded = cross_rc & ((dh * span <= 0.0) | (ratio < 0.5 * np.abs(span)) | (ratio > 2.0 * np.abs(span)))
         fold_rows = np.zeros(b.shape[0], dtype=bool)
         fold_rows[rows[folded]] = True
-        v1 = pr * sar * br[:, 0] + car * br[:, 1] - qr * sar * br[:, 2]
-        v2 = qr * br[:, 0] + pr * br[:, 2]
+        v1 = pr * sar * b0 + car * b1 - qr * sar * b2
+        v2 = qr * b0 + pr * b2
         alpha[lo + rows, rank] = a_root
         omega[lo + rows, rank] = np.arctan2(v1, v2)
         used[lo + rows, rank] = True
         # near a small extremum of h a second root may share a cell
-        clustered[lo : lo + ROOT_CHUNK] = (np.count_nonzero(cross, -1) != 2) | np.any(dip, -1) | fold_rows
+        fold_rows[dip_rows] = True
+        clustered[lo : lo + ROOT_CHUNK] = (np.count_nonzero(cross, 0) != 2) | fold_rows
     return alpha, omega, used, clustered, bool(np.all(valid))
 
 
@@ -558,17 +628,25 @@ def _select(
 ) -> np.ndarray:
     """Index (N,) of the chosen start among S for each reading; arrays are (N, S)."""
     chi = np.where(ok, chi2, np.inf)
-    best = chi.min(-1, keepdims=True)
-    best = np.where(np.isfinite(best), best, 0.0)
-    plausible = chi <= best + SIDE_CHI2
+    best = chi[:, 0]
+    for col in chi.T[1:]:  # column by column: much faster than a reduction over a short axis
+        best = np.minimum(best, col)
+    best = np.where(np.isfinite(best), best, 0.0)[:, None]
+    # the distances of the plausible solutions only (a few per reading)
+    rows, cols = np.divmod(np.flatnonzero(chi <= best + SIDE_CHI2), chi.shape[-1])
+
+    def at(v):  # a scalar, (N, 1) or (N, S) angle at the plausible solutions
+        return np.broadcast_to(np.asarray(v, dtype=float), chi.shape)[rows, cols]
+
     if prior is None:
-        dist = np.abs(_wrap_alpha(alpha - heading_hint))
+        dist = np.abs(_wrap_alpha(alpha[rows, cols] - at(heading_hint)))
     else:
-        da = _wrap_alpha(alpha - prior[0])
-        dw = _wrap_alpha(omega - prior[1])
+        da = _wrap_alpha(alpha[rows, cols] - at(prior[0]))
+        dw = _wrap_alpha(omega[rows, cols] - at(prior[1]))
         dist = np.hypot(da, dw)
     # nearest plausible; ties broken by the better fit
-    score = np.where(plausible, dist + 1e-9 * (chi - best) / (SIDE_CHI2 + 1.0), np.inf)
+    score = np.full(chi.shape, np.inf)
+    score[rows, cols] = dist + 1e-9 * (chi[rows, cols] - best[rows, 0]) / (SIDE_CHI2 + 1.0)
     return np.argmin(score, -1)
 
 
@@ -598,11 +676,22 @@ def _iteration_caps(n_s: int, max_iter: int, side_iter: int = SIDE_ITER) -> np.n
     return caps
 
 
+def _normal_matrix(jac: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(J^T J)_aa, (J^T J)_aw, (J^T J)_ww (N,) of J (N, 3, 2), (m/s^2 per rad)^2."""
+    ja, jw = jac[..., 0], jac[..., 1]
+    ja0, ja1, ja2, jw0, jw1, jw2 = ja[:, 0], ja[:, 1], ja[:, 2], jw[:, 0], jw[:, 1], jw[:, 2]
+    return (
+        ja0 * ja0 + ja1 * ja1 + ja2 * ja2,
+        ja0 * jw0 + ja1 * jw1 + ja2 * jw2,
+        jw0 * jw0 + jw1 * jw1 + jw2 * jw2,
+    )
+
+
 def _folded(jac: np.ndarray) -> np.ndarray:
     """(N,) bool: J (N, 3, 2) nearly loses rank (a fold of the forward map: twins nearby)."""
-    jtj = np.einsum("nia,nib->nab", jac, jac)
-    tr = jtj[:, 0, 0] + jtj[:, 1, 1]
-    det = jtj[:, 0, 0] * jtj[:, 1, 1] - jtj[:, 0, 1] ** 2
+    h11, h12, h22 = _normal_matrix(jac)
+    tr = h11 + h22
+    det = h11 * h22 - h12**2
     # lambda_min / lambda_max of J^T J below FOLD_RATIO^2 (det/tr^2 ~ lambda_min/lambda_max)
     return det < (FOLD_RATIO**2) * tr * tr
 
@@ -624,19 +713,25 @@ def _solve_arrays(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter, for
     a0, w0, used, caps = a0[:, cols], w0[:, cols], used[:, cols], caps[cols]
     n_s = a0.shape[-1]
     caps = np.tile(caps, n)
-    a, w, cost, jac, iters, conv = _gauss_newton(
-        a0.reshape(-1), w0.reshape(-1), target, used.reshape(-1), probe, pipe, g, caps, n_s
+    used = used.reshape(-1)
+    a, w, cost, jac_used, iters, conv = _gauss_newton(
+        a0.reshape(-1), w0.reshape(-1), target, used, probe, pipe, g, caps, n_s
     )
     shape = (n, n_s)
     a, w, cost, iters, conv = (v.reshape(shape) for v in (a, w, cost, iters, conv))
-    jac = jac.reshape(shape + (3, 2))
     chi2 = weight * cost
     pick = _select(a, w, chi2, conv, heading_hint, prior)
     rows = np.arange(n)
-    out = _finish(a[rows, pick], w[rows, pick], jac[rows, pick], weight, y, r_bs, probe, pipe, g, iters[rows, pick], conv[rows, pick])
+    # J (n, 3, 2) of the chosen starts (zero for an unused one: no start converged)
+    chosen = rows * n_s + pick
+    k_used = np.cumsum(used)[chosen] - 1
+    j6 = jac_used[:, np.maximum(k_used, 0)]
+    j6[:, ~used[chosen]] = 0.0
+    jac = j6.reshape(2, 3, n).transpose(2, 1, 0)
+    out = _finish(a[rows, pick], w[rows, pick], jac, weight, y, r_bs, probe, pipe, g, iters[rows, pick], conv[rows, pick])
     if second or prior is not None:
         return out
-    fold = np.flatnonzero(_folded(jac[rows, pick]))
+    fold = np.flatnonzero(_folded(jac))
     if fold.size:
         hint = np.broadcast_to(np.asarray(heading_hint, dtype=float).reshape(-1, 1), (n, 1))[fold]
         again = _solve_arrays(y[fold], r_bs, s, probe, pipe, g, hint, None, max_iter, np.ones(fold.size, bool))
@@ -665,12 +760,24 @@ def _solve_point(y, r_bs, s, probe, pipe, g, heading_hint, prior, max_iter, forc
 
 def _finish(a, w, jac, weight, y, r_bs, probe, pipe, g, iters, conv):
     """Wrap the chosen poses (N,), their covariance from J (N, 3, 2) and the stacked residual."""
-    # cov = (W J^T J + I / VAR_MAX)^-1
-    info = weight * np.einsum("nia,nib->nab", jac, jac) + np.eye(2) / VAR_MAX
-    cov = np.linalg.inv(info)
-    f, _, _ = reading_and_jacobian(a, w, probe, pipe, g)
-    model = np.einsum("ni,kij->nkj", f, r_bs)  # f_S = f_B @ R_BS
-    resid = np.sqrt(np.einsum("nkj,nkj->n", model - y, model - y))
+    # cov = (W J^T J + I / VAR_MAX)^-1, the 2 x 2 inverse written out
+    h11, h12, h22 = _normal_matrix(jac)
+    i11 = weight * h11 + 1.0 / VAR_MAX
+    i22 = weight * h22 + 1.0 / VAR_MAX
+    i12 = weight * h12
+    det = i11 * i22 - i12 * i12
+    cov = np.empty(jac.shape[:1] + (2, 2))
+    cov[:, 0, 0] = i22 / det
+    cov[:, 1, 1] = i11 / det
+    cov[:, 0, 1] = cov[:, 1, 0] = -i12 / det
+    o = _kernel(np.cos(a), np.sin(a), np.cos(w), np.sin(w), *_kernel_constants(probe, pipe, g), np.sqrt, _where)
+    # f_S = f_B @ R_BS, sensor by sensor
+    model = np.empty(y.shape)
+    for k, r in enumerate(r_bs.tolist()):
+        for j in range(3):
+            model[:, k, j] = o[0] * r[0][j] + o[1] * r[1][j] + o[2] * r[2][j]
+    model -= y
+    resid = np.sqrt(np.einsum("nkj,nkj->n", model, model))
     # no pose of this probe on this pipe explains the reading
     conv = conv & (resid <= RESIDUAL_TOL * g)
     return _wrap_alpha(a), _wrap_omega(w), cov, resid, iters, conv

@@ -91,6 +91,44 @@ def test_roundtrip_batch_two_sensors_galperin():
         assert res.cov.shape == (n, 2, 2)
 
 
+@pytest.mark.parametrize("pipe", [LEVEL, Pipe.from_mm(507.0, -6.0)], ids=["level", "inclined"])
+def test_batch_agrees_with_single_on_noisy_random_poses(pipe):
+    """The vectorized solver and the scalar one (Newton-refined vs raw roots as starts,
+    chunked array iterations vs floats) find the same pose, covariance and fit on
+    noisy readings over the whole range."""
+    rng = np.random.default_rng(11)
+    n = 150
+    a = rng.uniform(-np.pi, np.pi, n)
+    w = rng.uniform(0.0, 2 * np.pi, n)
+    mounts = np.stack([PRESETS["identity"], PRESETS["galperin-45-45"]])
+    f = np.stack([specific_force(a, w, RIG, pipe, m) for m in mounts], axis=1) + rng.normal(0.0, 0.02, (n, 2, 3))
+    res = inverse.solve_batch(f, RIG, pipe, mounts, heading_hint=0.4)
+    assert np.all(res.ok)
+    for i in range(n):
+        one = inverse.solve(f[i], RIG, pipe, mounts, heading_hint=0.4)
+        assert _ang_err_deg(one.alpha_rad, res.alpha_rad[i]) < 1e-6
+        assert _ang_err_deg(one.omega_rad, res.omega_rad[i]) < 1e-6
+        np.testing.assert_allclose(res.cov[i], one.cov, rtol=0.0, atol=1e-6 * np.abs(one.cov).max())
+        assert abs(res.residual[i] - one.residual) < 1e-9
+
+
+def test_batch_chunking_does_not_change_results(monkeypatch):
+    """Every start iterates on its own: the chunk sizes of the heading grid and of the
+    first Gauss-Newton iterations change nothing, bit for bit."""
+    rng = np.random.default_rng(12)
+    n = 600
+    a = rng.uniform(-np.pi, np.pi, n)
+    w = rng.uniform(0.0, 2 * np.pi, n)
+    f = specific_force(a, w, RIG, INCLINED) + rng.normal(0.0, 0.02, (n, 3))
+    ref = inverse.solve_batch(f, RIG, INCLINED, heading_hint=-0.3)
+    monkeypatch.setattr(inverse, "ROOT_CHUNK", 37)
+    monkeypatch.setattr(inverse, "GN_CHUNK", 29)
+    monkeypatch.setattr(inverse, "GN_CHUNK_ITER", 5)
+    res = inverse.solve_batch(f, RIG, INCLINED, heading_hint=-0.3)
+    for name, x, y in zip(inverse.InverseResult._fields, res, ref):
+        np.testing.assert_array_equal(x, y, err_msg=name)
+
+
 def test_level_pipe_hint_picks_side():
     a, w = np.radians([30.0, 60.0])
     f = specific_force(a, w, RIG, LEVEL)
