@@ -93,12 +93,12 @@ class Writer:
     """Serves the simulated stream on a pty master in real time; keeps (last frame time,
     write ns) per write, and every frame's stream time."""
 
-    def __init__(self, master_fd: int, odr_hz: float, seed: int = 0) -> None:
+    def __init__(self, master_fd: int, odr_hz: float, seed: int = 0, scenario: str = "axial-tracks") -> None:
         import sim
         from sim.scenarios import build
 
         self.fd = master_fd
-        self.scenario = build("axial-tracks", seed=seed, duration_s=None, loop=True, odr_hz=odr_hz)
+        self.scenario = build(scenario, seed=seed, duration_s=None, loop=True, odr_hz=odr_hz)
         self._gen = sim.generator(self.scenario, seed)
         self._blocks: queue.Queue = queue.Queue(maxsize=3)
         self._stop = threading.Event()
@@ -173,9 +173,9 @@ def stop(proc: subprocess.Popen, sig: int = signal.SIGTERM, timeout: float = 5.0
 # --------------------------------------------------------------------------- /proc sampling
 
 
-def _engine_share_or_nan(odr_hz: float) -> float:
+def _engine_share_or_nan(odr_hz: float, scenario: str) -> float:
     try:
-        return engine_share(odr_hz)
+        return engine_share(odr_hz, scenario=scenario)
     except Exception as exc:  # the engine's working tree mid-edit must not lose a long run's numbers
         print(f"(engine-only measurement failed: {exc!r})", file=sys.stderr)
         return float("nan")
@@ -193,14 +193,14 @@ def rss_mb(pid: int) -> float:
         return int(f.read().split()[1]) * PAGE / 2**20
 
 
-def engine_share(odr_hz: float, seconds: float = 20.0) -> float:
+def engine_share(odr_hz: float, seconds: float = 20.0, scenario: str = "axial-tracks") -> float:
     """CPU share of one core that the engine alone (decoder, estimator, coverage) takes on
     the same stream fed in 10 ms chunks, in this process: the floor under the daemon's."""
     import sim
     from cpe_service.config import config_from_dict
     from cpe_service.engine import Engine
 
-    r = sim.simulate("axial-tracks", seed=1, duration_s=seconds, odr_hz=odr_hz)
+    r = sim.simulate(scenario, seed=1, duration_s=seconds, odr_hz=odr_hz)
     cfg = config_from_dict({k: v for k, v in r.config.items() if k != "device"})
     engine = Engine(cfg)
     step = max(1, int(len(r.capture) / seconds / 100))  # about 10 ms of bytes
@@ -218,13 +218,14 @@ def machine_load() -> str:
 # --------------------------------------------------------------------------- one run
 
 
-def run_rate(odr_hz: float, minutes: float, port: int, tmp: Path, warmup_s: float = 5.0) -> dict:
+def run_rate(odr_hz: float, minutes: float, port: int, tmp: Path, warmup_s: float = 5.0,
+             scenario: str = "axial-tracks") -> dict:
     from cpe_service.config import write_config
 
     master, slave = os.openpty()
     tty.setraw(slave)
     slave_path = os.ttyname(slave)
-    writer = Writer(master, odr_hz)
+    writer = Writer(master, odr_hz, scenario=scenario)
     cfg = dict(writer.scenario.config)
     cfg["probe"] = dict(cfg.get("probe", {}), id="bench")
     cfg["device"] = {"url": slave_path}
@@ -312,7 +313,7 @@ def run_rate(odr_hz: float, minutes: float, port: int, tmp: Path, warmup_s: floa
             for part in np.array_split(sw, 6) if len(part)
         ],
         "frames": writer.frames_written,
-        "engine": _engine_share_or_nan(odr_hz),
+        "engine": _engine_share_or_nan(odr_hz, scenario),
         "load": load_before,
         "daemon_errors": [ln for ln in err.splitlines() if "ERROR" in ln][:3],
     }
@@ -322,6 +323,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--minutes", type=float, default=1.0, help="measured minutes per rate (default 1; the issue asks 30)")
     ap.add_argument("--rates", type=float, nargs="+", default=[200.0, 1600.0], help="per-sensor ODRs (Hz)")
+    ap.add_argument("--scenario", default="axial-tracks",
+                    help="simulator scenario streamed in a loop (default axial-tracks: a new coverage track every "
+                         "few seconds; 'static' adds none, which isolates the pipeline's own memory)")
     ap.add_argument("--subscriber", nargs=3, metavar=("CONNECT", "PROBE", "OUT"), help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.subscriber:
@@ -330,9 +334,9 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     with tempfile.TemporaryDirectory(prefix="cpe-bench-") as d:
         for odr in a.rates:
-            rows.append(run_rate(odr, a.minutes, free_port(), Path(d)))
+            rows.append(run_rate(odr, a.minutes, free_port(), Path(d), scenario=a.scenario))
     print(f"streaming benchmark: pty -> cpe run -> zenoh (tcp 127.0.0.1) -> subscriber process; "
-          f"{a.minutes:g} min per rate after 5 s warm-up; {os.cpu_count()} CPUs")
+          f"{a.minutes:g} min per rate after 5 s warm-up; scenario {a.scenario}; {os.cpu_count()} CPUs")
     hdr = (f"{'sensors':>10} {'poses':>7} {'lost':>5} {'pose Hz':>8} | {'pipeline latency ms':^25} | "
            f"{'since t_s ms':^13} | {'daemon CPU':>10} {'engine':>7} | {'RSS MiB start/max/growth':>24} | load before")
     print(hdr)
