@@ -40,6 +40,7 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field, fields
 from typing import Any
@@ -262,12 +263,22 @@ class Client:
 
     # -- one-shot queries
     def probes(self, timeout: float = 1.0) -> list[str]:
-        """Ids of the probes whose daemon is alive now (sorted)."""
-        found = set()
-        for reply in self.session.liveliness().get(wire.key("*", wire.ALIVE), timeout=timeout):
-            if reply.ok is not None:
-                found.add(wire.probe_of(reply.ok.key_expr))
-        return sorted(found)
+        """Ids of the probes whose daemon is alive now (sorted).
+
+        Asks for the ``alive`` tokens; when the answer is empty it asks again
+        (every 50 ms) until ``timeout`` s have passed.  Through a router
+        (client mode, zenoh 1.10) a liveliness query now and then completes at
+        once with no reply while the token is up; asking again finds it."""
+        deadline = time.monotonic() + timeout
+        while True:
+            found = set()
+            left = max(0.05, deadline - time.monotonic())
+            for reply in self.session.liveliness().get(wire.key("*", wire.ALIVE), timeout=left):
+                if reply.ok is not None:
+                    found.add(wire.probe_of(reply.ok.key_expr))
+            if found or time.monotonic() >= deadline:
+                return sorted(found)
+            time.sleep(0.05)
 
     def _get(self, probe_id: str, what: str, timeout: float, payload: bytes | None = None, params: str = "") -> Any:
         import zenoh
