@@ -223,6 +223,14 @@ def _no_heading(grid: np.ndarray, probe: Probe, pipe: Pipe) -> None:
     raise GeometryError(f"the probe cannot rest on three contacts at any heading: {reason}")
 
 
+GN_CHUNK = 16384
+"""Start points per chunk in the first :data:`GN_CHUNK_ITER` iterations of the batch
+solver (keeps the working arrays in cache while most starts are still running)."""
+
+GN_CHUNK_ITER = 2
+"""Iterations run chunk by chunk before the remaining starts are merged."""
+
+
 def _lm_step(jac, rx, ry, rz, lam, eps):
     """One damped Gauss-Newton (Levenberg-Marquardt) step on (alpha, omega).
 
@@ -374,14 +382,6 @@ def _gauss_newton(
         out_it[f_idx] = np.repeat([d[10] for d in done], [d[0].size for d in done])
         out_conv[f_idx] = np.concatenate([d[11] for d in done])
     return out_a, out_w, out_cost, out_jac, out_it, out_conv
-
-
-GN_CHUNK = 16384
-"""Start points per chunk in the first :data:`GN_CHUNK_ITER` iterations of the batch
-solver (keeps the working arrays in cache while most starts are still running)."""
-
-GN_CHUNK_ITER = 2
-"""Iterations run chunk by chunk before the remaining starts are merged."""
 
 
 def _pick(cond: bool, x: float, y: float) -> float:
