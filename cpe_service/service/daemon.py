@@ -119,6 +119,7 @@ class Daemon:
         self._engine: Any = None
         self._publisher: Any = None
         self._record: Any = None  # drivers.capture.CaptureWriter
+        self._nde: Any = None  # report.nde.live.LiveNdeWriter (nde.path): poses and coverage, own thread
         self._last_pose: dict[str, Any] | None = None
         self._coverage_pending = False
         self._started = time.monotonic()
@@ -336,6 +337,7 @@ class Daemon:
                     rec["t_s"] = round(rec["t_s"] + self._t_offset, 6)
         if out.poses:
             self._publisher.publish_poses(out.poses)
+            self._to_nde(out.poses)
             self._last_pose = out.poses[-1]
             self._last_pose_at = now
             self.counters["poses"] += len(out.poses)
@@ -409,6 +411,7 @@ class Daemon:
             return
         if out.poses:
             self._publisher.publish_poses(out.poses)
+            self._to_nde(out.poses)
             self._last_pose = out.poses[-1]
             self.counters["poses"] += len(out.poses)
         if out.events:
@@ -428,7 +431,20 @@ class Daemon:
             self._log.error("coverage_error", error=repr(exc))
             return
         self._publisher.publish_coverage(record, force=True)
+        self._to_nde(record=record)
         self._coverage_pending = False
+
+    def _to_nde(self, poses: list[dict[str, Any]] | None = None, record: dict[str, Any] | None = None,
+                final: bool = False) -> None:
+        """Hand poses / a coverage record to the live .nde writer (queued; its thread writes)."""
+        if self._nde is None:
+            return
+        if poses:
+            self._nde.add_poses(poses)
+        if record is not None or final:
+            cov = self._engine.coverage
+            if cov is not None:
+                self._nde.add_coverage(record if record is not None else cov.record(), cov, force=final)
 
     def status(self, now: float | None = None) -> dict[str, Any]:
         """The ``status`` message body."""
@@ -463,6 +479,20 @@ class Daemon:
             "quality": pose.get("quality") if now - self._last_pose_at <= 1.0 else ("lost" if pose else None),
             "flags": pose.get("flags", []) if now - self._last_pose_at <= 1.0 else (["no_recent_pose"] if pose else []),
             "estimator": _plain(est_stats) if isinstance(est_stats, dict) or is_dataclass(est_stats) else None,
+            "view": self._view_geometry(),
+        }
+
+    def _view_geometry(self) -> dict[str, Any]:
+        """What a viewer needs to draw this probe on the unrolled pipe: the inspection
+        array's width (mm, across body x) and its centre's offset from M (mm, body x and
+        y), the pipe OD now (mm, after ``set_pipe_od``), and ``display.clock_view``."""
+        probe = self.config["probe"]
+        od = self._settings.get("set_pipe_od", {}).get("od_mm", self.config["pipe"]["od_mm"])
+        return {
+            "footprint_width_mm": float(probe["footprint_width_mm"]),
+            "footprint_offset_mm": [float(v) for v in probe["footprint_offset_mm"]],
+            "pipe_od_mm": float(od),
+            "clock_view": self.config["display"]["clock_view"],
         }
 
     def _open_session(self) -> Any:
@@ -491,6 +521,15 @@ class Daemon:
                 raise ConfigurationError(f"device.record: {exc}") from exc
         session = None
         try:
+            if self.config["nde"]["path"]:
+                # the daemon wires the parts: the live .nde writer (report layer) is loaded only when asked for
+                from ..report.nde import NdeError
+                from ..report.nde.live import LiveNdeWriter
+
+                try:
+                    self._nde = LiveNdeWriter(self.config["nde"]["path"], self.config)
+                except NdeError as exc:
+                    raise ConfigurationError(f"nde.path: {exc}") from exc
             session = self._open_session()
             self._publisher = Publisher(
                 session,
@@ -560,6 +599,12 @@ class Daemon:
                 self._record.close()  # flushed, fsync'd, sidecar completed
             except OSError as exc:
                 _log.error(logfmt("recording_close_failed", error=exc))
+        if self._nde is not None:
+            try:
+                self._to_nde(final=True)  # the coverage as it ends
+            except Exception as exc:  # resilience boundary: the file still closes with its poses
+                _log.error(logfmt("nde_final_coverage_failed", error=repr(exc)))
+            self._nde.close()  # what is queued written, the file closed valid
         if self._device is not None:
             try:
                 self._device.close()
