@@ -3,11 +3,15 @@
 Run: ``python benchmarks/coverage_accuracy.py [--seed S] [--scenario NAME ...]``
 
 For each scanning scenario the capture is simulated and each *estimate
-source* turns it into a coverage record: today ``filter`` (``cpe process
---coverage``: the Engine, poses painted as the filter publishes them).  A
-source is one entry of :data:`SOURCES` (name -> function(capture, config) ->
-coverage record), so the fixed-lag map and the offline smoother become one
-more entry each.  The truth's coverage comes from ``sim.coverage_truth`` (the
+source* turns it into a coverage record (one entry of :data:`SOURCES`, name ->
+function(capture, config) -> coverage record):
+
+  filter, no back-fill   the map before issue 12: poses painted as published, from the acquisition on
+  filter                 poses painted as published (``coverage.smooth_lag_s = 0``), each placement
+                         back-filled from the contact (``coverage.backfill``)
+  fixed-lag              ``cpe process --coverage`` with the defaults: the live map's fixed-lag smoother
+                         (poses painted ``smooth_lag_s`` later, smoothed) and the back-fill
+  offline smoother       ``cpe process --smooth --coverage``: the whole session smoothed (RTS), back-filled  The truth's coverage comes from ``sim.coverage_truth`` (the
 truth poses and the footprint, rasterised at the same cell size, written
 apart from ``cpe_service.coverage``).
 
@@ -52,13 +56,17 @@ SCENARIOS = ("axial-tracks", "top-tracks", "serpentine")
 GOALS = {"edge_deg": 1.5, "area_frac": 0.10, "covered_diff": 0.01, "track_end_mm": 5.0}
 
 
-def _filter_coverage(capture: bytes, config) -> dict[str, Any] | None:
-    """``cpe process --coverage``: the Engine's coverage record after the whole capture."""
+def _engine_coverage(capture: bytes, config, smooth: str = "lag", **coverage: Any) -> dict[str, Any] | None:
+    """``cpe process --coverage`` (``smooth="full"``: ``--smooth``), the ``[coverage]`` keys
+    overridden by ``coverage``: the Engine's coverage record after the whole capture."""
+    import copy
+
     from cpe_service.config import Config, config_from_dict
     from cpe_service.engine import Engine
 
-    cfg = config if isinstance(config, Config) else config_from_dict(config)
-    engine = Engine(cfg, coverage=True)
+    tree = copy.deepcopy(config.data if isinstance(config, Config) else config)
+    tree.setdefault("coverage", {}).update(coverage)
+    engine = Engine(config_from_dict(tree), coverage=True, smooth=smooth)
     for i in range(0, len(capture), 1 << 16):
         engine.feed(capture[i : i + (1 << 16)])
     engine.flush()
@@ -66,8 +74,16 @@ def _filter_coverage(capture: bytes, config) -> dict[str, Any] | None:
 
 
 #: Estimate sources: name -> f(capture, config) -> coverage record (CONVENTIONS "Coverage record").
-#: The fixed-lag map and the offline smoother (issue 12) are added here as "fixed-lag" and "offline smoother".
-SOURCES: dict[str, Callable[[bytes, Any], dict[str, Any] | None]] = {"filter": _filter_coverage}
+SOURCES: dict[str, Callable[[bytes, Any], dict[str, Any] | None]] = {
+    # the map as before issue 12: the poses as published, nothing before the acquisition
+    "filter, no back-fill": lambda c, cfg: _engine_coverage(c, cfg, smooth_lag_s=0.0, backfill=False),
+    # the poses as published (smooth_lag_s = 0), each placement back-filled from the contact
+    "filter": lambda c, cfg: _engine_coverage(c, cfg, smooth_lag_s=0.0),
+    # the live map's default: poses painted coverage.smooth_lag_s later, smoothed (fixed lag)
+    "fixed-lag": lambda c, cfg: _engine_coverage(c, cfg),
+    # cpe process --smooth: the whole session smoothed (fixed interval), then painted
+    "offline smoother": lambda c, cfg: _engine_coverage(c, cfg, smooth="full"),
+}
 
 
 def _arc_overlap_deg(a0: float, a1: float, b0: float, b1: float) -> float:

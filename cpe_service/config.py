@@ -30,6 +30,9 @@ import numpy as np
 from .contact.mounts import parse_mount
 from .errors import ConfigurationError
 
+#: Longest lag (s) of the coverage map's fixed-lag smoother.
+MAX_SMOOTH_LAG_S = 5.0
+
 _ID_RE = re.compile(r"^[A-Za-z0-9_-]+$")
 
 #: Defaults, section by section.  ``None`` means "not set".
@@ -79,6 +82,8 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "cell_mm": 5.0,
         "min_overlap_mm": 10.0,
         "max_drift_deg_per_m": 5.0,
+        "smooth_lag_s": 0.3,  # the map paints each pose this much later, smoothed (0: as published); docs/coverage.md
+        "backfill": True,  # paint each placement from the contact on (the gyroscope carries the acquired pose back)
         "roi": None,  # {axial_min_mm, axial_max_mm, omega_min_deg, omega_max_deg}, None: what was scanned
     },
     "zenoh": {
@@ -298,6 +303,13 @@ def _validate(tree: dict[str, Any]) -> tuple[dict[str, Any], dict[str, SensorCon
     c["cell_mm"] = _num("coverage.cell_mm", c["cell_mm"], gt=0)
     c["min_overlap_mm"] = _num("coverage.min_overlap_mm", c["min_overlap_mm"])
     c["max_drift_deg_per_m"] = _num("coverage.max_drift_deg_per_m", c["max_drift_deg_per_m"], gt=0)
+    c["smooth_lag_s"] = _num("coverage.smooth_lag_s", c["smooth_lag_s"], ge=0)
+    if c["smooth_lag_s"] > MAX_SMOOTH_LAG_S:
+        raise ConfigurationError(
+            f"coverage.smooth_lag_s must be at most {MAX_SMOOTH_LAG_S:g} s (the map would trail the probe), "
+            f"got {c['smooth_lag_s']:g}"
+        )
+    c["backfill"] = _bool("coverage.backfill", c["backfill"])
     if c["roi"] is not None:
         roi = _merge(
             "coverage.roi",

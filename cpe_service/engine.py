@@ -5,18 +5,45 @@
 ``CoverageMap`` (when :mod:`cpe_service.coverage` is available).  The same
 object serves ``cpe process`` (a capture file, as fast as possible) and
 ``cpe run`` (a live device).
+
+What the coverage map paints (docs/coverage.md, "What the map paints"):
+
+* the poses as published, ``coverage.smooth_lag_s`` later and smoothed: the
+  filter records what an RTS smoother needs (:mod:`.estimation.smoother`), and
+  each batch of poses older than the lag is replaced by its smoothed estimate
+  before it is painted (a fixed-lag smoother: each pose is painted with at
+  least ``smooth_lag_s`` of the data after it).  ``smooth_lag_s = 0``: the
+  poses as published, at once.  The published poses are never delayed.
+* with ``coverage.backfill``, at each placement the poses from the contact to
+  the acquisition, carried back by the gyroscope from the (smoothed) pose of
+  the acquisition (:mod:`.estimation.backfill`), in place of the ``lost``
+  poses published at those instants.
+* ``Engine(config, smooth="full")`` (``cpe process --smooth``) keeps every
+  pose and link and paints nothing until :meth:`Engine.flush`: then the whole
+  session is smoothed (fixed-interval RTS per segment), back-filled and
+  painted, and :attr:`Engine.session_poses` holds the smoothed session.
 """
 
 from __future__ import annotations
 
+import bisect
 import logging
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
 from .config import Config
 from .estimation import Estimator
+from .estimation.backfill import PlacementWindow
+from .estimation.smoother import FilterHistory, smoothed_poses
 
 log = logging.getLogger(__name__)
+
+#: Device time (s) the ring of the fixed-lag smoother keeps beyond the lag.
+LAG_MARGIN_S = 0.5
+#: Device time (s) of the slices ``feed`` (not deferred) runs the coverage map on, as the daemon does.
+SLICE_S = 0.1
+DEG = math.pi / 180.0
 
 
 @dataclass
@@ -34,14 +61,29 @@ class Engine:
     Args:
         config: a validated configuration.
         coverage: build the coverage map (if the coverage package is installed).
+        smooth: ``"lag"`` (the live map: ``coverage.smooth_lag_s``) or ``"full"`` (the whole
+            session smoothed at :meth:`flush`, ``cpe process --smooth``).
     """
 
-    def __init__(self, config: Config, coverage: bool = True) -> None:
+    def __init__(self, config: Config, coverage: bool = True, smooth: str = "lag") -> None:
         from drivers.protocol import Decoder
 
+        if smooth not in ("lag", "full"):
+            raise ValueError(f"smooth must be 'lag' or 'full', got {smooth!r}")
         self.config = config
         self.decoder = Decoder()
-        self.estimator = Estimator(config)
+        cov = config["coverage"]
+        self.full = smooth == "full"
+        self.lag_s = math.inf if self.full else float(cov["smooth_lag_s"])
+        self.backfill = bool(cov["backfill"])
+        rate = float(config["estimator"]["rate_hz"])
+        history = None
+        if self.full:
+            history = FilterHistory(None, rate)
+        elif coverage and self.lag_s > 0:
+            history = FilterHistory(self.lag_s + LAG_MARGIN_S, rate)
+        self.estimator = Estimator(config, history=history)
+        self.history = history
         self.coverage = None
         if coverage:
             try:
@@ -51,9 +93,23 @@ class Engine:
             else:
                 self.coverage = CoverageMap(config)
         self.bytes_in = 0
-        # Poses and events queued for the coverage map by deferred feeds.
+        # Poses, events and placements queued for the coverage map (deferred feeds, the lag).
         self._cov_poses: list[dict[str, Any]] = []
         self._cov_events: list[dict[str, Any]] = []
+        self._windows: list[PlacementWindow] = []
+        self._t_newest = -math.inf  # device time (s) of the newest pose queued
+        #: ``smooth="full"``: the smoothed session (after :meth:`flush`), with the back-fill.
+        self.session_poses: list[dict[str, Any]] = []
+        self._t_offset = 0.0
+        self._seq_offset = 0
+
+    def set_stream_offsets(self, t_offset_s: float, seq_offset: int) -> None:
+        """Add ``t_offset_s`` to the time of every pose and event from here on, and ``seq_offset``
+        to every pose's ``seq``: a daemon continuing the numbers of a device that restarted."""
+        self._t_offset = float(t_offset_s)
+        self._seq_offset = int(seq_offset)
+
+    # ------------------------------------------------------------------ feeding
 
     def feed(self, data: bytes, *, defer_coverage: bool = False) -> Output:
         """Decode a chunk of the device's byte stream and process what it completes.
@@ -61,48 +117,136 @@ class Engine:
         With ``defer_coverage`` the poses and events are only queued for the
         coverage map, which :meth:`update_coverage` then runs: the daemon publishes
         the poses first and paints the map in batches, off the latency path.
+        Without, the map is run as the daemon runs it: every :data:`SLICE_S` of
+        device time (so that the fixed-lag map paints what the daemon's would).
         """
         self.bytes_in += len(data)
         records = self.decoder.feed(data)
-        poses, events = self.estimator.feed(records)
-        return self._finish(poses, events, defer_coverage)
+        if defer_coverage or self.coverage is None or self.full or not records:
+            poses, events = self.estimator.feed(records)
+            return self._finish(poses, events, defer_coverage)
+        out = Output()
+        for part in _slices(records, SLICE_S):
+            poses, events = self.estimator.feed(part)
+            o = self._finish(poses, events, False)
+            out.poses.extend(o.poses)
+            out.events.extend(o.events)
+            out.coverage_changed = out.coverage_changed or o.coverage_changed
+        return out
 
     def flush(self) -> Output:
-        """End of stream: emit the last updates (and run any queued coverage)."""
+        """End of stream: emit the last updates and paint everything queued (smoothed as far
+        as the data goes; ``smooth="full"``: the whole session)."""
         poses, events = self.estimator.flush()
-        return self._finish(poses, events, False)
+        out = self._finish(poses, events, True)
+        cov = self.update_coverage(flush=True)
+        out.events = out.events + cov.events
+        out.coverage_changed = cov.coverage_changed
+        return out
 
-    def update_coverage(self, min_interval_s: float = 0.0) -> Output:
-        """Run the coverage map over what deferred feeds queued, once the queued poses
-        span ``min_interval_s`` of device time (or any event is queued).  Returns the
-        coverage events (``poses`` empty) and whether the coverage changed."""
-        if self.coverage is None or not (self._cov_poses or self._cov_events):
+    def update_coverage(self, min_interval_s: float = 0.0, *, flush: bool = False) -> Output:
+        """Paint the coverage map with what is queued and older than ``coverage.smooth_lag_s``
+        (smoothed), once that spans ``min_interval_s`` of device time (or holds an event);
+        ``flush``: everything queued now.  Returns the coverage events (``poses`` empty) and
+        whether the coverage changed."""
+        if self.coverage is None or not (self._cov_poses or self._cov_events or self._windows):
             return Output()
-        if not self._cov_events and min_interval_s > 0:
-            span = self._cov_poses[-1]["t_s"] - self._cov_poses[0]["t_s"]
-            if span < min_interval_s:
+        if self.full and not flush:
+            return Output()
+        cutoff = math.inf if flush else self._t_newest - self.lag_s
+        poses, n_pose = self._cov_poses, _count_upto(self._cov_poses, cutoff)
+        events, n_ev = self._cov_events, _count_upto(self._cov_events, cutoff)
+        if not flush and not n_ev:
+            if not n_pose or (min_interval_s > 0 and poses[n_pose - 1]["t_s"] - poses[0]["t_s"] < min_interval_s):
                 return Output()
-        poses, events = self._cov_poses, self._cov_events
-        self._cov_poses, self._cov_events = [], []
-        produced = list(self.coverage.update(poses, events))
-        return Output([], produced, bool(getattr(self.coverage, "changed", bool(poses))))
+        release, self._cov_poses = poses[:n_pose], poses[n_pose:]
+        ev, self._cov_events = events[:n_ev], events[n_ev:]
+        release = self._smooth(release)
+        release = self._backfill(release, cutoff)
+        if self.full:
+            self.session_poses = release
+        produced = list(self.coverage.update(release, ev))
+        return Output([], produced, bool(getattr(self.coverage, "changed", bool(release))))
+
+    @property
+    def coverage_pending(self) -> bool:
+        """Poses or events wait for the coverage map (the lag, a deferred feed)."""
+        return bool(self._cov_poses or self._cov_events or self._windows)
 
     def _finish(self, poses: list[dict[str, Any]], events: list[dict[str, Any]], defer: bool) -> Output:
+        if self._t_offset or self._seq_offset:
+            for rec in poses:
+                rec["seq"] += self._seq_offset
+                rec["t_s"] = round(rec["t_s"] + self._t_offset, 6)
+            for rec in events:
+                if isinstance(rec.get("t_s"), (int, float)):
+                    rec["t_s"] = round(rec["t_s"] + self._t_offset, 6)
         if "no_device_info" in self.decoder.flags:
             for p in poses:
                 if "no_device_info" not in p["flags"]:
                     p["flags"].append("no_device_info")
                     if p["quality"] == "ok":
                         p["quality"] = "degraded"
+        windows = self.estimator.take_placements()
         out = Output(poses, events, False)
-        if self.coverage is not None and (poses or events):
+        if self.coverage is not None and (poses or events or windows):
             self._cov_poses.extend(poses)
             self._cov_events.extend(events)
+            if self.backfill:
+                self._windows.extend(windows)
+            if poses:
+                self._t_newest = max(self._t_newest, float(poses[-1]["t_s"]))
             if not defer:
                 cov = self.update_coverage()
                 out.events = events + cov.events
                 out.coverage_changed = cov.coverage_changed
         return out
+
+    # ------------------------------------------------------------------ smoothing, back-fill
+
+    def _smooth(self, poses: list[dict[str, Any]]) -> list[dict[str, Any]]:
+        """The on-pipe poses replaced by their smoothed estimates (from the filter's history)."""
+        h = self.history
+        if h is None or not poses:
+            return poses
+        t_from = next((float(p["t_s"]) for p in poses if p.get("on_pipe")), None)
+        if t_from is None:
+            return poses
+        t_from -= self._t_offset + 1e-6  # the estimator's time
+        sm = h.smooth(t_from)
+        if not self.full:
+            h.forget(t_from)
+        est = self.estimator
+        return smoothed_poses(poses, sm, est.pipe.radius_m, est.upstream_view, t_offset_s=self._t_offset)
+
+    def _backfill(self, poses: list[dict[str, Any]], cutoff: float) -> list[dict[str, Any]]:
+        """The placements whose acquisition is released: their back-filled poses in place of the
+        poses published at those instants (off the pipe), time-ordered."""
+        if not self._windows:
+            return poses
+        ready = [w for w in self._windows if w.t_acquired + self._t_offset <= cutoff]
+        if not ready:
+            return poses
+        self._windows = [w for w in self._windows if w.t_acquired + self._t_offset > cutoff]
+        times = [p["t_s"] for p in poses]
+        lost_std = float(self.config["estimator"]["lost_std_deg"]) * DEG
+        off = self._t_offset
+        for w in ready:
+            t_a = round(w.t_acquired + off, 6)
+            i = bisect.bisect_left(times, t_a - 2e-6)
+            if i >= len(poses) or abs(poses[i]["t_s"] - t_a) > 2e-6 or not w.updates:
+                continue  # the acquisition's pose is not in this batch (painted as it was) or nothing to fill
+            start = poses[i]
+            cov = [[math.radians(start["omega_std_deg"]) ** 2, 0.0], [0.0, math.radians(start["alpha_std_deg"]) ** 2]]
+            filled = w.poses(math.radians(start["omega_deg"]), math.radians(start["alpha_deg"]), _arr(cov), lost_std,
+                             int(start["seq"]), off, self._seq_offset)
+            lo = bisect.bisect_left(times, round(w.t_from + off, 6) - 2e-6)
+            # the poses published at those instants (off the pipe, lost) give way to the back-fill
+            poses = poses[:lo] + filled + poses[i:]
+            times = [p["t_s"] for p in poses]
+        return poses
+
+    # ------------------------------------------------------------------ the rest
 
     def still_capture(self) -> dict[str, Any]:
         """The ``control`` command's still capture (see :meth:`Estimator.still_capture`)."""
@@ -120,3 +264,36 @@ class Engine:
         out["estimator"] = dict(self.estimator.stats)
         out["bytes_in"] = self.bytes_in
         return out
+
+
+def _arr(rows):
+    import numpy as np
+
+    return np.asarray(rows, dtype=float)
+
+
+def _count_upto(items: list[dict[str, Any]], cutoff: float) -> int:
+    """How many of the time-ordered items have ``t_s`` at or before ``cutoff`` (s)."""
+    if cutoff == math.inf:
+        return len(items)
+    n = len(items)
+    while n and not float(items[n - 1].get("t_s", -math.inf)) <= cutoff:
+        n -= 1
+    return n
+
+
+def _slices(records: list, slice_s: float) -> list[list]:
+    """Records cut where their device time crosses a multiple of ``slice_s`` (stream order kept)."""
+    if len(records) < 2:
+        return [records]
+    step_us = slice_s * 1e6
+    out: list[list] = []
+    start = 0
+    edge = (records[0].t_us // step_us + 1) * step_us
+    for i in range(1, len(records)):
+        if records[i].t_us >= edge:
+            out.append(records[start:i])
+            start = i
+            edge = (records[i].t_us // step_us + 1) * step_us
+    out.append(records[start:])
+    return out

@@ -4,9 +4,20 @@ Runs the daemon's pipeline (decoder -> estimator -> coverage) on a capture
 file as fast as the machine allows.  Pose records go to ``-o`` (JSON Lines
 or CSV by the suffix); ``--events`` writes the events as JSON Lines,
 ``--stats`` the decoder's counters and the estimator's statistics as JSON,
-``--coverage`` the final coverage record, ``--nde`` the session as an ``.nde``
-file (poses and coverage, see ``cpe export`` and ``docs/nde.md``).  A progress
-bar is drawn on stderr when stderr is a terminal.
+``--coverage`` the final coverage record (with its grid, so that ``cpe plot
+POSES --coverage FILE`` draws the map the daemon painted), ``--nde`` the session
+as an ``.nde`` file (poses and coverage, see ``cpe export`` and ``docs/nde.md``).
+A progress bar is drawn on stderr when stderr is a terminal.
+
+``--smooth``: the whole session is smoothed after the last byte (a
+fixed-interval Rauch-Tung-Striebel pass over the filter's stored priors and
+posteriors, each placement and re-acquisition a segment of its own), and
+``-o``, ``--coverage`` and ``--nde`` get the smoothed session: every pose on
+the pipe with its smoothed estimate and sigma (flag ``smoothed``), each
+placement back-filled from the contact (flag ``backfill``, in place of the
+``lost`` poses published while it was acquired), and the coverage painted from
+them.  ``--events`` still gets the events as they happened, and the coverage
+events of the smoothed map.  See ``docs/coverage.md``.
 """
 
 from __future__ import annotations
@@ -37,6 +48,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--coverage", metavar="FILE", help="write the final coverage record (JSON)")
     parser.add_argument("--events", metavar="FILE", help="write the events (JSON Lines)")
     parser.add_argument("--nde", metavar="FILE", help="write the session as an .nde file (poses and coverage grid)")
+    parser.add_argument("--smooth", action="store_true",
+                        help="smooth the whole session (RTS) and write the smoothed poses, sigma and coverage")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
 
 
@@ -78,7 +91,12 @@ def run(args: argparse.Namespace) -> int:
         except BaseException:
             src.close()
             raise
-    engine = Engine(cfg, coverage=True)
+    engine = Engine(cfg, coverage=True, smooth="full" if args.smooth else "lag")
+    if args.smooth and engine.coverage is None:
+        src.close()
+        if nde is not None:
+            nde.close()
+        raise ConfigurationError("--smooth needs the coverage layer (cpe_service.coverage), which is not installed")
     show = sys.stderr.isatty() and not args.no_progress
     started = time.monotonic()
     last_draw = 0.0
@@ -90,10 +108,11 @@ def run(args: argparse.Namespace) -> int:
             while True:
                 chunk = src.read(CHUNK)
                 out = engine.feed(chunk) if chunk else engine.flush()
-                writer.write(out.poses)
+                poses = out.poses if not args.smooth else engine.session_poses if not chunk else []
+                writer.write(poses)
                 if nde is not None:
-                    nde.append(out.poses)
-                n_poses += len(out.poses)
+                    nde.append(poses)
+                n_poses += len(poses)
                 if events_out is not None:
                     for e in out.events:
                         events_out.write(json.dumps(e, separators=(",", ":")) + "\n")
@@ -118,6 +137,12 @@ def run(args: argparse.Namespace) -> int:
     if args.stats:
         stats = engine.stats
         stats["poses"] = n_poses
+        if args.smooth:
+            stats["smoothed"] = {
+                "poses_smoothed": sum("smoothed" in p["flags"] for p in engine.session_poses),
+                "poses_backfilled": sum("backfill" in p["flags"] for p in engine.session_poses),
+                "segments": engine.history.segments if engine.history is not None else 0,
+            }
         stats["elapsed_s"] = round(time.monotonic() - started, 3)
         Path(args.stats).write_text(json.dumps(stats, indent=2) + "\n", encoding="utf-8")
     if args.coverage:
@@ -125,6 +150,7 @@ def run(args: argparse.Namespace) -> int:
         if rec is None:
             print("cpe process: no coverage map available; --coverage not written", file=sys.stderr)
             return 1
+        rec["grid"] = engine.coverage.grid_payload(with_counts=True)
         Path(args.coverage).write_text(json.dumps(rec, indent=2) + "\n", encoding="utf-8")
     if nde is not None and engine.coverage is not None:
         from ..report.nde import GridSnapshot

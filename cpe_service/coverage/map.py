@@ -219,7 +219,9 @@ class CoverageMap:
             self._on_pipe = False
             self._end(out)
         elif name == "placed":
-            if not self._on_pipe:
+            # a placement begins a new track, unless the back-fill of this placement (poses on
+            # the pipe from the contact to the acquisition, before this event) has begun it
+            if not self._on_pipe and self._pose_on is not True:
                 self._end(out)
             self._on_pipe = True
 

@@ -34,12 +34,14 @@ from ..contact.geometry import Pipe, Probe, body_rotation
 from ..errors import ConfigurationError, EstimationError, GeometryError
 from ..records import make_event
 from .averaging import Averager, Bins
+from .backfill import PlacementRecorder, PlacementWindow, Update
 from .encoders import EncoderTracker
 from .health import SENSOR_NAMES, RateCounter, SensorHealth
 from .incline import InclineEstimator
 from .model import bias_floor
 from .noise import NoiseModel
 from .report import PoseReporter
+from .smoother import FilterHistory
 from .stillness import GyroBiasAtRest, Stillness
 from .tracking import TrackState, Tracker
 from .update import UpdateInput, gather
@@ -66,9 +68,15 @@ class Estimator:
 
     Args:
         config: a validated :class:`cpe_service.config.Config`.
+        history: where the filter records what a smoother needs (:mod:`.smoother`), None:
+            nothing recorded.
+
+    Placements: after each :meth:`feed`, :meth:`take_placements` hands over the
+    placements acquired since, each with the updates from the contact to the
+    acquisition (:class:`.backfill.PlacementWindow`), for the coverage map's back-fill.
     """
 
-    def __init__(self, config: Config) -> None:
+    def __init__(self, config: Config, history: FilterHistory | None = None) -> None:
         self.config = config
         self.p = _params(config["estimator"])
         self.rate_hz = self.p["rate_hz"]
@@ -109,9 +117,12 @@ class Estimator:
             {"noise": self.noise, "stillness": self.stillness, "gyro_bias": self.gyro_bias, "incline": self.incline},
             self.stats,
         )
-        self.reporter = PoseReporter(
-            p, self.sensor_ids, self.encoders, self.incline, config["display"]["clock_view"] == "upstream", self.stats
-        )
+        self.upstream_view = config["display"]["clock_view"] == "upstream"
+        self.reporter = PoseReporter(p, self.sensor_ids, self.encoders, self.incline, self.upstream_view, self.stats)
+        self.history = history
+        self.tracker.history = history
+        self._recorder = PlacementRecorder(self.rate_hz)
+        self._placements: list[PlacementWindow] = []
         self._t0_us: int | None = None
         self._pending: deque = deque()
         self._gap_s = 0.0  # time without any sample, s
@@ -150,6 +161,11 @@ class Estimator:
         self.tracker.set_pipe(Pipe(float(mm) * 1e-3, self.pipe.incline_rad))
 
     # ------------------------------------------------------------------ feeding
+
+    def take_placements(self) -> list[PlacementWindow]:
+        """The placements acquired since the last call (oldest first), with their back-fill windows."""
+        out, self._placements = self._placements, []
+        return out
 
     def feed(self, records) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
         """Consume decoded protocol records (drivers.protocol), in stream order.
@@ -284,17 +300,46 @@ class Estimator:
                 SENSOR_NAMES[s]: [round(math.degrees(v), 4) for v in bias] for s, bias in self.gyro_bias.bias.items()
             }
         self.noise.observe(u)
-        self.tracker.step(u, events, flags)
+        tracker = self.tracker
+        was_on = tracker.on_pipe
+        w_body = tracker.body_rate(u) if not was_on else None
+        tracker.step(u, events, flags)
 
         if self._still_capture_pending:
             self._still_capture_pending = False
             ev = self._still_capture_event(t_s)
             if ev is not None:
                 events.append(ev)
-        if not self.tracker.placed_once:
-            return None
-        self.reporter.rates = self.rates.rates
-        return self.reporter.pose(t_s, self.tracker, u.usable, flags, self._no_accel_s, events)
+        pose = None
+        if tracker.placed_once:
+            self.reporter.rates = self.rates.rates
+            pose = self.reporter.pose(t_s, tracker, u.usable, flags, self._no_accel_s, events)
+        if not was_on:
+            self._placement_step(u, w_body, pose)
+        return pose
+
+    def _placement_step(self, u: UpdateInput, w_body: np.ndarray | None, pose: dict[str, Any] | None) -> None:
+        """Off the pipe: keep the update for the next placement's back-fill; at a placement,
+        hand the window from the contact (or the calm run) to the acquisition over."""
+        tr = self.tracker
+        if tr.just_placed:
+            if tr.contact == 1:
+                ups = self._recorder.window(tr.contact_t_s, None)
+            else:
+                ups = self._recorder.window(None, len(tr.settle) - 1)
+            noise_var, bias_var, scale = tr.carry_noise(u)
+            self._placements.append(PlacementWindow(
+                ups, w_body, u.t_s, tr.filter.rate_map, noise_var, bias_var, scale, tr.pipe.radius_m, self.upstream_view,
+            ))
+            return
+        if tr.on_pipe:
+            return
+        enc = self.encoders.state
+        rep = self.reporter
+        self._recorder.add(Update(
+            u.t_s, None if w_body is None else np.array(w_body, dtype=float), enc.axial_m, enc.ticks, rep.scanning,
+            rep.track, dict(self.rates.rates), None if pose is None else int(pose["seq"]),
+        ))
 
     def _gather(self, b: Bins, k: int, t_s: float, dt: float) -> UpdateInput:
         health = self.health

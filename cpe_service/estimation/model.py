@@ -93,8 +93,11 @@ def _filter_classes():
 
     class CircularUKF(UnscentedKalmanFilter):
         def compute_process_sigmas(self, dt, fx=None, **fx_args):
-            # chi_f = f(chi, dt) for every sigma point at once
-            self.sigmas_f = fx_rows(self.points_fn.sigma_points(self.x, self.P), dt, **fx_args)
+            # chi_f = f(chi, dt) for every sigma point at once; the points and the state they
+            # were drawn from are kept for the smoother's cross-covariance
+            self.x_pre = np.array(self.x, dtype=float)
+            self.sigmas_pre = self.points_fn.sigma_points(self.x_pre, self.P)
+            self.sigmas_f = self.sigmas_prop = fx_rows(self.sigmas_pre, dt, **fx_args)
 
         def cross_variance(self, x, z, sigmas_f, sigmas_h):
             # Pxz = sum_i Wc_i (chi_f,i - x)(h_i - z)^T
@@ -328,6 +331,17 @@ class PoseFilter:
             self.ukf.predict(dt=dt, UT=circular_ut)
         self.ukf.P = 0.5 * (self.ukf.P + self.ukf.P.T)
         return off
+
+    def cross_covariance(self) -> np.ndarray:
+        """``C = Cov(x_k, x_{k+1}^-)`` of the last :meth:`predict` (DIM_X x DIM_X): the
+        posterior it started from against the prior it gave, from the sigma points it
+        propagated, ``sum_i Wc_i (chi_i - x_k)(f(chi_i) - x_{k+1}^-)^T`` (angles wrapped);
+        what an RTS smoother needs (:mod:`.smoother`)."""
+        ukf = self.ukf
+        return (residual_rows(ukf.sigmas_pre, ukf.x_pre).T * ukf.Wc) @ residual_rows(ukf.sigmas_prop, ukf.x)
+
+    #: Consider states (Schmidt): none in this model.
+    consider: tuple[int, ...] = ()
 
     def update(self, z: np.ndarray, sensors: tuple[int, ...], r: np.ndarray, force: bool = False) -> UpdateResult:
         """Correct with accelerometer readings z (3 per sensor, m/s^2, sensor frames).

@@ -40,6 +40,7 @@ from .acquisition import Acquirer, OrientationCarrier, rotation_angle
 from .incline import InclineEstimator
 from .model import PoseFilter
 from .noise import NoiseModel
+from .smoother import FilterHistory
 from .stillness import GyroBiasAtRest, Stillness
 from .ukf import wrap_pi
 from .update import UpdateInput
@@ -174,6 +175,10 @@ class Tracker:
         self.off_angle = 0.0
         self._wd_prev: float | None = None  # previous omega_dot, rad/s
         self._wdd = 0.0  # omega_ddot smoothed over 30 ms, rad/s^2
+        #: What the smoother needs (:mod:`.smoother`), recorded at each prediction; None: nothing recorded.
+        self.history: FilterHistory | None = None
+        self._t_post = 0.0  # time (s) of the filter's current posterior
+        self.just_placed = False  # this update placed the probe (a placement, not a re-acquisition)
         self.build(probe, pipe)
 
     # ------------------------------------------------------------------ set-up
@@ -182,6 +187,8 @@ class Tracker:
         """(Re)build the filter and the acquirer for a probe on a pipe."""
         self.probe = probe
         self.pipe = pipe
+        if self.history is not None:
+            self.history.end()  # a new filter: nothing links it to the old one
         self.filter = PoseFilter(probe, pipe, self.mounts, self.g, gate_sigma=float(self.p["gate_sigma"]))
         self.acquirer = Acquirer(
             probe, pipe, self.mounts, self.g, self.heading_hint, bias_std=float(self.p["accel_bias_std_mps2"]),
@@ -207,6 +214,7 @@ class Tracker:
             if abs(float(wrap_pi(x[1] - self.heading_hint))) > math.pi / 2:
                 p = self.filter.P.copy()
                 self.filter.initialize((-x[0]) % (2 * math.pi), float(wrap_pi(x[1] + math.pi)), p[:2, :2])
+                self._segment_start()
 
     def set_pipe(self, pipe: Pipe) -> None:
         """A new pipe (OD): rebuild, and re-acquire with the orientation carried from the old one."""
@@ -247,11 +255,22 @@ class Tracker:
 
     def step(self, u: UpdateInput, events: list[dict[str, Any]], flags: list[str]) -> None:
         """One update: re-acquire, search for a placement, or run the filter."""
+        self.just_placed = False
+        self._step(u, events, flags)
+        h = self.history
+        if h is not None and self.on_pipe:
+            f = self.filter
+            self._t_post = u.t_s
+            h.tail(u.t_s, f.x.copy(), f.P.copy())
+
+    def _step(self, u: UpdateInput, events: list[dict[str, Any]], flags: list[str]) -> None:
         if self.state is TrackState.REACQUIRING:
             if self._try_acquire(u, events, carried=None if self.carrier is None else self.carrier.r_pb):
                 self.machine.fire(Trigger.REACQUIRED)
             else:
                 self.machine.fire(Trigger.REACQUIRE_FAILED)
+                if self.history is not None:
+                    self.history.end()
         if not self.on_pipe:
             w_body = u.w_body
             if self.carrier is not None and w_body is not None:
@@ -266,6 +285,7 @@ class Tracker:
                 carried = None if self.carrier is None else self.carrier.r_pb
                 if self._try_acquire(u, events, carried=carried):
                     self.machine.fire(Trigger.PLACED)
+                    self.just_placed = True
         else:
             self._track(u, events, flags)
 
@@ -327,6 +347,8 @@ class Tracker:
         cap = (20.0 * DEG) ** 2
         sc = np.sqrt(np.minimum(1.0, cap / np.diag(p0)))
         self.filter.initialize(omega, alpha, p0 * np.outer(sc, sc), rate_std=0.3)
+        self._t_post = u.t_s
+        self._segment_start()
         self.carrier = None
         self.gated_s = 0.0
         self.off_angle = 0.0
@@ -340,6 +362,24 @@ class Tracker:
             make_event(u.t_s, "placed", omega_deg=round(math.degrees(omega) % 360.0, 3), alpha_deg=round(math.degrees(alpha), 3))
         )
         return True
+
+    def _segment_start(self) -> None:
+        """The filter was (re)initialised: the smoother's history starts a new segment there."""
+        h = self.history
+        if h is not None:
+            h.start(self.filter.consider)
+            h.tail(self._t_post, self.filter.x.copy(), self.filter.P.copy())
+
+    def body_rate(self, u: UpdateInput) -> np.ndarray | None:
+        """The body angular rate of this update (rad/s, body frame) with the gyroscopes'
+        offsets removed, None without a gyro."""
+        return u.w_body
+
+    def carry_noise(self, u: UpdateInput) -> tuple[float, float, float]:
+        """What an orientation carried by the gyroscope alone gathers: (noise variance per
+        second (rad^2/s), variance of the residual offset (rad^2/s^2), scale error (fraction))."""
+        noise_var = (float(self.p["gyro_noise_dps"]) * DEG) ** 2 * self.dt
+        return noise_var, float(u.bias_var), float(self.p["gyro_scale_error"])
 
     def carrier_from_filter(self, min_std_rad: float = 0.0) -> OrientationCarrier:
         """The gyroscope carries the filter's pose from here, with the filter's
@@ -364,6 +404,8 @@ class Tracker:
 
     def lift(self, t_s: float, reason: str) -> dict[str, Any]:
         """Off the pipe: the gyroscope carries the orientation from here; the ``lifted`` event."""
+        if self.history is not None:
+            self.history.end()
         self.carrier = self.carrier_from_filter()
         self.machine.fire(Trigger.LIFT)
         self.settle.clear()
@@ -381,11 +423,16 @@ class Tracker:
         w_body = u.w_body
         rate = 0.0 if w_body is None else u.rate
         rate_std = self.noise.rate_std(rate, u.bias_var)
+        h = self.history
+        if h is not None:
+            x_post, p_post = f.x.copy(), f.P.copy()
         try:
             off = f.predict(dt, w_body, rate_std)
-        except GeometryError:
+        except (GeometryError, np.linalg.LinAlgError):
             self.machine.fire(Trigger.FILTER_ERROR)
             return
+        if h is not None:
+            h.link(self._t_post, x_post, p_post, f.x.copy(), f.P.copy(), f.cross_covariance())
         # off-model rotation (lift, tilt): leaky integral of the rate the pipe model cannot make
         self.off_angle = self.off_angle * math.exp(-dt / 0.5) + off * dt
         if self.contact != 1 and self.off_angle > float(p["off_model_deg"]) * DEG:

@@ -131,6 +131,9 @@ def plot_coverage(
 ) -> dict[str, Any]:
     """Draw the coverage map and clock face to ``output`` (.png or .svg).
 
+    Poses smoothed by ``cpe process --smooth`` (flag ``smoothed``) are drawn as
+    any others; the subtitle says that they are.
+
     Args:
         poses: pose records (CONVENTIONS), in time order.
         config: the configuration (footprint, pipe, coverage, display).
@@ -286,6 +289,10 @@ def plot_coverage(
     frac = record.get("covered_fraction", 0.0)
     head = title or "Coverage of the unrolled pipe"
     sub = f"{frac:.1%} of the region covered \u00b7 {len(tracks)} tracks \u00b7 {len(gaps)} gap{'s' if len(gaps) != 1 else ''}"
+    n_smoothed = sum("smoothed" in (p.get("flags") or ()) for p in poses)
+    if n_smoothed:
+        # the session smoothed after the fact (cpe process --smooth)
+        sub += " \u00b7 smoothed (RTS)"
     ax.set_title(f"{head}\n{sub}", loc="left", fontsize=12)
     warnings = record.get("warnings") or []
     if warnings:

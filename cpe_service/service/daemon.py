@@ -52,6 +52,7 @@ FEED_RETRY_S = 0.0015  # a feed without a pose is retried this much later (see D
 FEED_LEAD_S = 0.0005  # after a pose, the next feed is due this much before a filter period has passed
 RESTART_AFTER_S = 0.3  # bytes without poses after a seq backstep: the device restarted
 COVERAGE_BATCH_S = 0.1  # the coverage map is painted in batches of this much device time, after publishing
+COVERAGE_IDLE_S = 1.0  # no pose for this long (wall time): what waits for the map's lag is painted
 
 
 class _Rate:
@@ -160,14 +161,15 @@ class Daemon:
         cov = self._engine.coverage
         if cov is None:
             raise EstimationError("this daemon keeps no coverage map")
-        self._update_coverage(0.0)  # what is queued comes before the command
+        self._update_coverage(flush=True)  # what is queued (the map's lag too) comes before the command
         return cov
 
-    def _update_coverage(self, min_interval_s: float = COVERAGE_BATCH_S) -> None:
-        """Paint the coverage map with the poses queued since the last batch and publish
-        the coverage events it gives."""
+    def _update_coverage(self, min_interval_s: float = COVERAGE_BATCH_S, flush: bool = False) -> None:
+        """Paint the coverage map with the poses queued since the last batch (older than
+        ``coverage.smooth_lag_s``, smoothed; ``flush``: all of them) and publish the coverage
+        events it gives."""
         try:
-            out = self._engine.update_coverage(min_interval_s)
+            out = self._engine.update_coverage(min_interval_s, flush=flush)
         except Exception as exc:  # resilience boundary, as in _process
             self.counters["engine_errors"] += 1
             self._log.error("coverage_error", error=repr(exc))
@@ -328,13 +330,6 @@ class Daemon:
             self._log.error("engine_error", error=repr(exc), bytes=len(data))
             _log.debug("engine error", exc_info=True)
             return False
-        if self._seq_offset or self._t_offset:
-            for rec in out.poses:
-                rec["seq"] += self._seq_offset
-                rec["t_s"] = round(rec["t_s"] + self._t_offset, 6)
-            for rec in out.events:
-                if isinstance(rec.get("t_s"), (int, float)):
-                    rec["t_s"] = round(rec["t_s"] + self._t_offset, 6)
         if out.poses:
             self._publisher.publish_poses(out.poses)
             self._to_nde(out.poses)
@@ -381,7 +376,7 @@ class Daemon:
         old = self._engine
         cov = old.coverage
         if cov is not None:
-            self._update_coverage(0.0)  # the old stream's last poses
+            self._update_coverage(flush=True)  # the old stream's last poses
             events = list(cov.new_track() or [])
             if events:
                 self._publisher.publish_events(events)
@@ -394,6 +389,7 @@ class Daemon:
         if self._last_pose is not None:
             self._seq_offset = int(self._last_pose["seq"]) + 1
             self._t_offset = float(self._last_pose["t_s"]) + max(now - self._last_pose_at, 0.0)
+        new.set_stream_offsets(self._t_offset, self._seq_offset)  # the engine continues seq and t_s
         self._backsteps = 0
         self._backstep_at = None
         self.counters["stream_restarts"] += 1
@@ -574,8 +570,10 @@ class Daemon:
                     self._flush_engine(time.monotonic())
                 self.state = "finished"
                 self._stop.wait(READ_TIMEOUT_S)
-            self._publish_coverage()
             now = time.monotonic()
+            if now - self._last_pose_at > COVERAGE_IDLE_S and self._engine.coverage_pending:
+                self._update_coverage(flush=True)  # the device went quiet: the lag would hold the last poses back
+            self._publish_coverage()
             if now >= next_status:
                 next_status = now + STATUS_PERIOD_S
                 self._publisher.publish_status(self.status(now))
