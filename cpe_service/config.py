@@ -18,6 +18,7 @@ Lengths are mm and angles degrees here (the user's units); the
 from __future__ import annotations
 
 import copy
+import logging
 import math
 import re
 import tomllib
@@ -28,6 +29,8 @@ from typing import Any
 import numpy as np
 
 from .contact.mounts import parse_mount
+
+log = logging.getLogger(__name__)
 from .errors import ConfigurationError
 
 _ID_RE = re.compile(r"^[A-Za-z0-9_-]+$")
@@ -58,17 +61,20 @@ DEFAULTS: dict[str, dict[str, Any]] = {
         "gyro_noise_dps": 0.1,
         "gate_sigma": 4.0,
         "lost_after_s": 2.0,
-        # estimation (issue 5): see cpe_service/estimation/estimator.py
-        "accel_bias_std_mps2": 0.03,  # residual accelerometer offset after calibration (1-sigma per axis), sets the sigma floor
-        "accel_bias_corr_s": 1.0,  # time over which the residual offsets count as one measurement
+        # estimation (issues 5, 11): docs/estimation.md
+        "accel_bias_std_mps2": 0.03,  # residual accelerometer offset after calibration (1-sigma per axis, a model state)
+        "accel_bias_tau_s": 1800.0,  # correlation time of the accelerometer offsets (Gauss-Markov)
+        "accel_tco_mg_per_k": 1.0,  # accelerometer offset temperature coefficient (BMX160 datasheet, typ.)
+        "accel_scale_error": 0.002,  # residual accel scale and cross-axis error after calibration (fraction)
         "heading_hint_std_deg": 5.0,  # how closely the inspector keeps probe.heading_hint_deg (decides near 12:00/6:00)
-        "consider_heading_deg": 1.0,  # offset floor of the heading above which the accelerometers do not correct it
-        "gyro_bias_std_dps": 0.5,
-        "gyro_scale_error": 0.003,  # gyro scale and cross-axis error (fraction of the rate)  # gyro bias uncertainty until learnt at rest
+        "gyro_bias_std_dps": 0.5,  # gyro zero-rate offset before it is learnt (1-sigma, a model state)
+        "gyro_bias_walk_dps_per_rt_s": 0.002,  # random walk of the gyro zero-rate offset
+        "gyro_tco_dps_per_k": 0.05,  # gyro zero-rate offset temperature coefficient (BMX160 datasheet, typ.)
+        "gyro_scale_error": 0.003,  # gyro scale and cross-axis error (fraction of the rate)
+        "still_allowance_dps": 0.05,  # a slow rotation no stillness test can see, per still window
         "motion_noise_mps2_per_radps": 0.1,  # extra accel noise per rad/s of body rotation
         "off_model_deg": 5.0,  # body rotation the pipe model cannot make -> lifted (without a contact switch)
         "settle_s": 0.2,  # calm time before (re)acquiring after a lift
-        "acquire_std_deg": 0.5,  # extra 1-sigma at acquisition
         "reacquire_after_s": 0.5,  # updates rejected this long while still -> re-acquire
         "silent_after_s": 0.2,  # a sensor sending nothing this long is a fault
         "stuck_after_s": 0.5,  # raw readings unchanged this long is a fault
@@ -94,8 +100,10 @@ DEFAULTS: dict[str, dict[str, Any]] = {
 }
 
 SENSOR_DEFAULTS: dict[str, dict[str, Any]] = {
-    "s0": {"mount": "identity", "enabled": True, "accel_bias_mps2": [0.0, 0.0, 0.0], "accel_matrix": None},
-    "s1": {"mount": "galperin-45-45", "enabled": True, "accel_bias_mps2": [0.0, 0.0, 0.0], "accel_matrix": None},
+    "s0": {"mount": "identity", "enabled": True, "accel_bias_mps2": [0.0, 0.0, 0.0], "accel_matrix": None,
+           "calibration_temp_c": None},
+    "s1": {"mount": "galperin-45-45", "enabled": True, "accel_bias_mps2": [0.0, 0.0, 0.0], "accel_matrix": None,
+           "calibration_temp_c": None},
 }
 
 
@@ -107,6 +115,7 @@ class SensorConfig:
     accel_bias_mps2: np.ndarray  # subtracted from the reading, sensor frame
     accel_matrix: np.ndarray  # corrected = accel_matrix @ (raw - bias)
     mount_spec: Any = None
+    calibration_temp_c: float | None = None  # die temperature at the calibration (degC), None: not recorded
 
 
 @dataclass
@@ -229,9 +238,22 @@ def _strlist(key: str, v: Any) -> list[str]:
     return list(v)
 
 
+#: Keys that earlier versions knew and this one no longer uses: accepted, ignored, logged.
+RETIRED_KEYS: dict[str, str] = {
+    "estimator.accel_bias_corr_s": "the accelerometer offsets are states of the filter now (docs/estimation.md)",
+    "estimator.consider_heading_deg": "the heading is no longer frozen near 12:00/6:00: the offsets are modelled",
+    "estimator.acquire_std_deg": "an acquisition's sigma comes from the model",
+}
+
+
 def _merge(section: str, defaults: dict[str, Any], given: Any) -> dict[str, Any]:
     if not isinstance(given, dict):
         raise ConfigurationError(f"[{section}] must be a table, got {given!r}")
+    retired = [k for k in given if f"{section}.{k}" in RETIRED_KEYS]
+    if retired:
+        given = {k: v for k, v in given.items() if k not in retired}
+        for k in retired:
+            log.warning("%s.%s is no longer used and is ignored: %s", section, k, RETIRED_KEYS[f"{section}.{k}"])
     unknown = sorted(set(given) - set(defaults))
     if unknown:
         raise ConfigurationError(
@@ -354,7 +376,12 @@ def _validate(tree: dict[str, Any]) -> tuple[dict[str, Any], dict[str, SensorCon
                 raise ConfigurationError(f"{key}.accel_matrix must be a 3x3 matrix of numbers")
             if abs(np.linalg.det(mat)) < 0.5:
                 raise ConfigurationError(f"{key}.accel_matrix is far from a calibration (det {np.linalg.det(mat):.3g})")
-        sensors[name] = SensorConfig(name, mount, enabled, bias, mat, s["mount"])
+        cal_t = s["calibration_temp_c"]
+        if cal_t is not None:
+            cal_t = _num(f"{key}.calibration_temp_c", cal_t)
+            if not -60.0 <= cal_t <= 150.0:
+                raise ConfigurationError(f"{key}.calibration_temp_c must be a die temperature in degC, got {cal_t:g}")
+        sensors[name] = SensorConfig(name, mount, enabled, bias, mat, s["mount"], cal_t)
     if not any(s.enabled for s in sensors.values()):
         raise ConfigurationError("at least one of sensors.s0.enabled, sensors.s1.enabled must be true")
     return data, sensors, extra

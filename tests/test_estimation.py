@@ -29,7 +29,7 @@ from cpe_service.estimation.acquisition import (
 from cpe_service.estimation.averaging import FLAG_ACCEL_SATURATED, FLAG_ACCEL_VALID, FLAG_GYRO_VALID, Averager
 from cpe_service.estimation.encoders import EncoderTracker
 from cpe_service.estimation.incline import InclineEstimator
-from cpe_service.estimation.model import PoseFilter, RateMap, bias_floor
+from cpe_service.estimation.model import ModelNoise, PoseFilter, RateMap, bias_floor
 from cpe_service.estimation.ukf import chi2_quantile, residual_x, state_add, state_mean, wrap_pi
 
 from .test_estimation_stream import MOUNTS, PIPE, PROBE, body_rate, on_pipe
@@ -113,18 +113,24 @@ def _readings(alpha, omega):
     return np.concatenate([specific_force(alpha, omega, PROBE, PIPE, MOUNTS[s]) for s in (0, 1)])
 
 
+NOISE = ModelNoise(
+    gyro_noise=0.2 * DEG, gyro_scale_error=0.003, scale_corr_updates=100.0, gyro_bias_walk=0.002 * DEG,
+    gyro_tco=0.0, offset_std=0.03, offset_tau_s=1800.0, accel_tco=0.0,
+)
+
+
 def test_filter_tracks_a_turn_across_12_oclock_without_spurious_turns():
-    f = PoseFilter(PROBE, PIPE, MOUNTS)
+    f = PoseFilter(PROBE, PIPE, MOUNTS, NOISE, gyro_bias_std=0.01 * DEG)
     dt = 0.01
     t = np.arange(0.0, 6.0, dt)
     omega = (330 * DEG + 20 * DEG * t) % (2 * math.pi)  # 330 -> 90 deg through 0
     alpha = np.full_like(t, 15 * DEG)
     rot = on_pipe(lambda x: np.full_like(x, 15 * DEG), lambda x: 330 * DEG + 20 * DEG * x)
     w_b = body_rate(rot, t)
-    f.initialize(omega[0], alpha[0], np.diag([(1 * DEG) ** 2] * 2))
+    f.initialize_pose(omega[0], alpha[0], np.diag([(1 * DEG) ** 2] * 2))
     est = []
     for k in range(1, t.size):
-        f.predict(dt, w_b[k], rate_std=0.2 * DEG)
+        f.predict(dt, w_b[k])
         res = f.update(_readings(alpha[k], omega[k]), (0, 1), np.full(6, 0.03**2))
         assert res.accepted
         assert 0.0 <= f.x[0] < 2 * math.pi
@@ -134,9 +140,9 @@ def test_filter_tracks_a_turn_across_12_oclock_without_spurious_turns():
 
 
 def test_filter_gate_rejects_an_impact():
-    f = PoseFilter(PROBE, PIPE, MOUNTS, gate_sigma=4.0)
-    f.initialize(80 * DEG, 10 * DEG, np.diag([(0.1 * DEG) ** 2] * 2))
-    f.predict(0.01, np.zeros(3), rate_std=0.1 * DEG)
+    f = PoseFilter(PROBE, PIPE, MOUNTS, NOISE, gate_sigma=4.0)
+    f.initialize_pose(80 * DEG, 10 * DEG, np.diag([(0.1 * DEG) ** 2] * 2))
+    f.predict(0.01, np.zeros(3))
     z = _readings(10 * DEG, 80 * DEG) + np.tile([0.0, 0.0, 30.0], 2)  # a 3 g knock on body z
     res = f.update(z, (0, 1), np.full(6, 0.03**2))
     assert not res.accepted and res.nis > res.threshold

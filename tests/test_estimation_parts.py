@@ -11,7 +11,7 @@ from cpe_service.contact.geometry import STANDARD_GRAVITY
 from cpe_service.estimation.averaging import Bins
 from cpe_service.estimation.health import RateCounter, SensorHealth
 from cpe_service.estimation.noise import NoiseModel
-from cpe_service.estimation.stillness import GyroBiasAtRest, Stillness
+from cpe_service.estimation.stillness import GyroDifference, Stillness
 from cpe_service.estimation.update import UpdateInput, gather
 
 from .test_estimation_stream import MOUNTS
@@ -21,7 +21,7 @@ G = STANDARD_GRAVITY
 DT = 0.01
 PARAMS = {
     "rate_hz": 100.0, "accel_noise_mps2": 0.03, "gyro_noise_dps": 0.1, "gyro_scale_error": 0.003,
-    "motion_noise_mps2_per_radps": 0.1, "accel_bias_std_mps2": 0.03, "accel_bias_corr_s": 1.0,
+    "motion_noise_mps2_per_radps": 0.1, "accel_bias_std_mps2": 0.03,
 }
 
 
@@ -41,7 +41,7 @@ def update(readings=None, w=(0.0, 0.0, 0.0), t_s=0.0, var=1e-4) -> UpdateInput:
     readings = readings or {0: np.array([0.0, 0.0, G]), 1: np.array([0.0, 0.0, G]) @ MOUNTS[1]}
     b = one_bin(accel=[readings[0], readings[1]], gyro=[np.asarray(w) @ MOUNTS[0], np.asarray(w) @ MOUNTS[1]],
                 var=(var, var))
-    return gather(b, 0, (0, 1), t_s, DT, (0, 1), (0, 1), MOUNTS, {0: np.zeros(3), 1: np.zeros(3)}, 0.0, G)
+    return gather(b, 0, (0, 1), t_s, DT, (0, 1), (0, 1), MOUNTS, np.zeros(3), {0: np.zeros(3), 1: np.zeros(3)}, 0.0, G)
 
 
 # --------------------------------------------------------------------------- health
@@ -95,9 +95,10 @@ def test_rate_counter_counts_one_second_windows():
 def test_gather_maps_the_gyro_to_the_body_and_removes_the_offsets():
     w = np.array([0.1, -0.2, 0.3])
     b = one_bin(gyro=[w @ MOUNTS[0], w @ MOUNTS[1]])
-    bias = {0: np.array([0.01, 0.0, 0.0]), 1: np.array([0.03, 0.0, 0.0])}
-    u = gather(b, 0, (0, 1), 1.0, DT, (0, 1), (0, 1), MOUNTS, bias, 1e-6, G)
+    dev = {0: np.array([-0.01, 0.0, 0.0]), 1: np.array([0.01, 0.0, 0.0])}  # offsets 0.01 and 0.03
+    u = gather(b, 0, (0, 1), 1.0, DT, (0, 1), (0, 1), MOUNTS, np.array([0.02, 0.0, 0.0]), dev, 1e-6, G)
     np.testing.assert_allclose(u.w_body, w - [0.02, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(u.gyro_common, w, atol=1e-12)  # the differences cancel in the mean
     np.testing.assert_allclose(u.w_raw[1], w, atol=1e-12)
     f_body = 0.5 * (MOUNTS[0] @ b.accel[0, 0] + MOUNTS[1] @ b.accel[0, 1])
     assert u.mag_err == pytest.approx(abs(np.linalg.norm(f_body) - G), abs=1e-9)
@@ -108,60 +109,116 @@ def test_gather_maps_the_gyro_to_the_body_and_removes_the_offsets():
 # --------------------------------------------------------------------------- stillness
 
 
-def test_stillness_learns_the_gyro_offset_and_stops_at_a_slow_drift_of_the_reading():
-    bias = GyroBiasAtRest((0, 1), std0=0.5 * DEG, noise=0.1 * DEG)
-    st = Stillness(DT, G, bias)
-    w0 = np.array([0.0, 0.0, 0.3 * DEG])  # the gyro reads its offset while still
-    for k in range(100):
-        assert st.step(update(w=w0, t_s=k * DT), bias.var_of_mean((0, 1)))
-    assert st.is_still() and st.time_s == pytest.approx(1.0)
-    assert bias.bias[0][2] == pytest.approx(0.3 * DEG, rel=0.05)
+def _still_run(st, rates, t0=0.0, readings=None):
+    """Feed still updates with the given body rates (rad/s); the windows they finish."""
+    out = []
+    for k, w in enumerate(rates):
+        u = update(readings=readings, w=w, t_s=t0 + k * DT)
+        out += st.step(u, rate_tol=2 * DEG, u_common=u.gyro_common)
+    return out
+
+
+def test_a_still_window_measures_the_gyro_offset_once():
+    st = Stillness(DT, G, gyro_noise=0.1 * DEG, allowance=0.05 * DEG, window_s=1.0)
+    rng = np.random.default_rng(2)
+    offset = np.array([0.1, -0.2, 0.3]) * DEG
+    wins = _still_run(st, offset + rng.normal(0, 0.05 * DEG, (250, 3)))
+    assert st.is_still() and st.time_s == pytest.approx(2.5)
+    assert len(wins) == 2 and all(w.rejected is None for w in wins)
+    w = wins[0]
+    assert w.t_from_s == pytest.approx(0.29, abs=0.011) and w.n == 100
+    np.testing.assert_allclose(w.mean_rate, offset, atol=0.02 * DEG)
+    # one measurement per window: its variance is the allowance, not the noise of 100 updates
+    assert math.sqrt(w.var) == pytest.approx(0.05 * DEG, rel=0.1)
     assert set(st.period.readings()) == {0, 1}
-    # the reading creeps away from the period's mean: the period ends (and restarts)
+
+
+def test_a_turn_slowing_through_zero_is_no_still_window():
+    # at 12:00 a turn about the normal leaves the readings unchanged: the gyro's trend shows it
+    st = Stillness(DT, G, gyro_noise=0.1 * DEG, allowance=0.05 * DEG, window_s=1.0)
+    t = np.arange(150) * DT
+    wins = _still_run(st, [np.array([0.0, 0.0, (1.5 - 1.5 * tt) * DEG]) for tt in t])  # 1.5 deg/s^2
+    assert wins and all(w.rejected == "trend" for w in wins)
+    assert st.windows_accepted == 0
+
+
+def test_the_end_of_a_still_period_is_left_out_and_a_short_one_is_no_window():
+    st = Stillness(DT, G, gyro_noise=0.1 * DEG, allowance=0.05 * DEG, window_s=1.0)
+    _still_run(st, [np.zeros(3)] * 90)
+    moving = update(w=(0.0, 0.0, 10 * DEG), t_s=0.9)
+    wins = st.step(moving, 2 * DEG, moving.gyro_common)
+    assert wins and wins[0].n == 90 - 29 - 10 and wins[0].t_to_s == pytest.approx(0.79)
+    assert not st.is_still()
+    _still_run(st, [np.zeros(3)] * 50, t0=1.0)
+    assert st.step(moving, 2 * DEG, moving.gyro_common) == []  # 0.2 s of window: too short
+
+
+def test_stillness_ends_when_any_reading_creeps_and_refuses_vibration_and_rotation():
+    st = Stillness(DT, G, gyro_noise=0.1 * DEG, allowance=0.05 * DEG)
+    _still_run(st, [np.zeros(3)] * 100)
     r = {0: np.array([0.0, 0.0, G]), 1: np.array([0.0, 0.0, G]) @ MOUNTS[1]}
     longest = 0.0
-    for k in range(100):
-        r0 = r[0] + np.array([0.002 * k, 0.0, 0.0])
-        st.step(update(readings={0: r0, 1: r[1]}, w=w0, t_s=1.0 + k * DT), 0.0)
+    for k in range(100):  # sensor 1 creeps, sensor 0 does not
+        r1 = r[1] + np.array([0.002 * k, 0.0, 0.0])
+        u = update(readings={0: r[0], 1: r1}, t_s=1.0 + k * DT)
+        st.step(u, 2 * DEG, u.gyro_common)
         if st.period.start_t_s >= 1.0:
             longest = max(longest, st.time_s)
     assert st.period.start_t_s > 1.0 and 0.0 < longest < 0.5
+    st2 = Stillness(DT, G, gyro_noise=0.1 * DEG, allowance=0.05 * DEG)
+    u = update(var=0.05)
+    st2.step(u, 2 * DEG, u.gyro_common)
+    u = update(w=(0.0, 0.0, 5 * DEG))
+    st2.step(u, 2 * DEG, u.gyro_common)
+    assert st2.time_s == 0.0
 
 
-def test_stillness_refuses_vibration_and_rotation():
-    bias = GyroBiasAtRest((0, 1), std0=0.5 * DEG, noise=0.1 * DEG)
-    st = Stillness(DT, G, bias)
-    assert not st.step(update(var=0.05), 0.0)
-    assert not st.step(update(w=(0.0, 0.0, 5 * DEG)), 0.0)
+def test_the_gyros_difference_is_learnt_while_both_turn():
+    gd = GyroDifference(0.7 * DEG, 0.14 * DEG, 0.003, 100.0, 0.002 * DEG)
+    rng = np.random.default_rng(4)
+    d = np.array([0.3, -0.1, 0.05]) * DEG
+    for _ in range(500):
+        w = rng.normal(0, 0.3, 3)
+        gd.step({0: w + d + rng.normal(0, 0.1 * DEG, 3), 1: w + rng.normal(0, 0.1 * DEG, 3)}, DT)
+    np.testing.assert_allclose(gd.d, d, atol=0.03 * DEG)
+    np.testing.assert_allclose(gd.deviation(0, True) - gd.deviation(1, True), gd.d)
+    assert not gd.deviation(0, False).any()
 
 
 # --------------------------------------------------------------------------- noise
 
 
-def test_measurement_noise_grows_with_tremor_and_rotation():
-    nm = NoiseModel(PARAMS, 100.0, G)
-    from cpe_service.contact.geometry import Pipe, Probe
-
-    geo = (Probe.from_mm(60, 80), Pipe.from_mm(507), MOUNTS)
+def test_vibration_and_tremor_are_correlated_across_the_sensors_and_the_acceleration_grows_with_rotation():
+    nm = NoiseModel(PARAMS, 100.0, G, MOUNTS)
     u = update()
     nm.observe(u)
-    quiet = nm.measurement_cov(u, 0.0, (90 * DEG, 0.0), (1 * DEG) ** 2, 0.0, geo)
+    quiet = nm.measurement_cov(u)
     assert quiet.shape == (6, 6)
     np.testing.assert_allclose(quiet, quiet.T)
-    turning = nm.measurement_cov(u, 1.0, (90 * DEG, 0.0), (1 * DEG) ** 2, 0.0, geo)
-    assert np.all(np.diag(turning) > np.diag(quiet))
+    # a common vibration reaches both sensors: R's cross block is its covariance seen from both
+    shaking = update(var=0.02)
+    cross = nm.measurement_cov(shaking)[:3, 3:]
+    np.testing.assert_allclose(cross / (0.02 / 2), MOUNTS[0].T @ MOUNTS[1], atol=1e-12)
+    rest = nm.accel_var(u, 0.0)
+    assert nm.accel_var(u, 1.0) > rest
     rng = np.random.default_rng(1)
-    for k in range(50):  # tremor: bin-to-bin changes of 0.1 m/s^2
+    for _ in range(50):  # tremor: bin-to-bin changes of 0.1 m/s^2
         r = {0: np.array([0.0, 0.0, G]) + rng.normal(0, 0.1, 3), 1: np.array([0.0, 0.0, G]) @ MOUNTS[1]}
         nm.observe(update(readings=r))
     assert nm.jitter > 0.005
-    shaky = nm.measurement_cov(u, 0.0, (90 * DEG, 0.0), (1 * DEG) ** 2, 0.0, geo)
-    assert np.all(np.diag(shaky) > np.diag(quiet))
+    assert np.all(np.diag(nm.measurement_cov(u)) > 5 * np.diag(quiet))
 
 
-def test_rate_noise_has_the_scale_error_and_the_offset():
-    nm = NoiseModel(PARAMS, 100.0, G)
-    base = nm.rate_std(0.0, 0.0)
-    assert base == pytest.approx(0.1 * DEG)
-    assert nm.rate_std(0.0, (0.2 * DEG) ** 2) == pytest.approx(math.hypot(0.1, 0.2) * DEG)
-    assert nm.rate_std(1.0, 0.0) > base
+def test_an_axial_push_raises_the_acceleration_though_f_stays_g():
+    nm = NoiseModel(PARAMS, 100.0, G, MOUNTS)
+    axis = np.array([1.0, 0.0, 0.0])
+    for k in range(300):  # at rest for 3 s: the slow axial component settles
+        nm.observe(update(), axis)
+    rest = nm.accel_var(update(), 0.0)
+    # a push along the pipe: 0.3 m/s^2 horizontal, |f| - g is 5 mm/s^2 only
+    f = np.array([0.3, 0.0, G])
+    f = f / np.linalg.norm(f) * G
+    for _ in range(20):
+        nm.observe(update(readings={0: f, 1: f @ MOUNTS[1]}), axis)
+    assert abs(nm.mag_ema) < 0.01
+    assert nm.accel_var(update(), 0.0) > 50 * rest

@@ -132,7 +132,7 @@ class Acquirer:
             res = self._nearest_hint(solve, y, mounts, sigma)
         else:
             a_c, w_c = pose_from_rotation(carried, self.probe, self.pipe)
-            res = solve(y, self.probe, self.pipe, mounts, heading_hint=a_c, prior=(a_c, w_c), g=self.g, sigma=sigma)
+            res = self._nearest_prior(solve, y, mounts, sigma, a_c, w_c, carried_std_rad)
         omega, alpha = float(res.omega_rad) % (2 * math.pi), float(res.alpha_rad)
         cov = np.asarray(res.cov, dtype=float)[::-1, ::-1]  # inverse gives [alpha, omega]
         if self.bias_std > 0:
@@ -159,6 +159,21 @@ class Acquirer:
                     omega = fit[1] % (2 * math.pi)
         return omega, alpha, cov, float(res.residual)
 
+
+    def _nearest_prior(self, solve, y, mounts, sigma: float, a_c: float, w_c: float, std: float):
+        """The solution nearest the carried pose (a_c, w_c) among those that fit as well
+        as the best.  Near 12:00 and 6:00 a family of poses reads the same to a
+        fraction of a mg, and the solver may slide along it far from where it
+        started: if its pick is more than three sigma of the carried heading away,
+        the pose is also fitted from the carried one (the heading damped towards
+        it), and that fit wins when it is as good (chi-square within 9)."""
+        best = solve(y, self.probe, self.pipe, mounts, heading_hint=a_c, prior=(a_c, w_c), g=self.g, sigma=sigma)
+        if abs(math.atan2(math.sin(best.alpha_rad - a_c), math.cos(best.alpha_rad - a_c))) <= 3.0 * max(std, math.radians(1.0)):
+            return best
+        fit = _fit_near(y, mounts, self.probe, self.pipe, self.g, a_c, w_c)
+        if fit is not None and (fit[2] / sigma) ** 2 <= (float(best.residual) / sigma) ** 2 + 9.0:
+            return best._replace(alpha_rad=fit[0], omega_rad=fit[1] % (2 * math.pi), residual=fit[2])
+        return best
 
     def _nearest_hint(self, solve, y: np.ndarray, mounts: np.ndarray, sigma: float):
         """The solution with the heading nearest the hint among those that fit as

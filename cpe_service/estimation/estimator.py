@@ -40,7 +40,8 @@ from .incline import InclineEstimator
 from .model import bias_floor
 from .noise import NoiseModel
 from .report import PoseReporter
-from .stillness import GyroBiasAtRest, Stillness
+from .model import GYRO_BIAS
+from .stillness import GyroDifference, Stillness
 from .tracking import TrackState, Tracker
 from .update import UpdateInput, gather
 
@@ -92,23 +93,29 @@ class Estimator:
             "incline_estimate_deg": None,
             "sensor_faults": 0,
             "placements_refused": 0,
+            "still_windows_used": 0,
+            "still_windows_rejected": 0,
         }
         p = self.p
         self.encoders = EncoderTracker(config.track_m)
         self.incline = InclineEstimator(config.incline_rad, self.g, accel_bias_std=p["accel_bias_std_mps2"])
         self.health = SensorHealth(self.sensor_ids, self.dt, p["silent_after_s"], p["stuck_after_s"], p["sensor_back_after_s"])
         self.rates = RateCounter(self.sensor_ids, self.dt, self.rate_hz)
-        # per sensor, body frame (each gyro has its own zero-rate offset, so a
-        # sensor dropping out must not leave the other with the mean offset)
-        self.gyro_bias = GyroBiasAtRest(self.sensor_ids, p["gyro_bias_std_dps"] * DEG, p["gyro_noise_dps"] * DEG)
-        self.stillness = Stillness(self.dt, self.g, self.gyro_bias)
-        self.noise = NoiseModel(p, self.rate_hz, self.g)
+        # each gyro has its own zero-rate offset: the filter estimates their mean, this
+        # their difference (so a sensor dropping out does not leave the other with the mean)
+        self.gyro_diff = GyroDifference(
+            math.sqrt(2.0) * p["gyro_bias_std_dps"] * DEG, math.sqrt(2.0) * p["gyro_noise_dps"] * DEG,
+            p["gyro_scale_error"], self.rate_hz * 1.0, p["gyro_bias_walk_dps_per_rt_s"] * DEG,
+        )
+        self.stillness = Stillness(self.dt, self.g, p["gyro_noise_dps"] * DEG, p["still_allowance_dps"] * DEG)
+        self.noise = NoiseModel(p, self.rate_hz, self.g, self.mounts)
         self.tracker = Tracker(
             p, self.sensor_ids, Probe(config.track_m, config.length_m), Pipe(config.od_m, config.incline_rad),
-            self.mounts, self.g, config.heading_hint_rad, config.imu_lever_m,
-            {"noise": self.noise, "stillness": self.stillness, "gyro_bias": self.gyro_bias, "incline": self.incline},
-            self.stats,
+            self.mounts, self.g, config.heading_hint_rad, config.imu_lever_m, self.noise, self.incline, self.stats,
         )
+        # temperature: the calibration's (None: not recorded), the last update's
+        self.cal_temp_c = {i: config.sensors[SENSOR_NAMES[i]].calibration_temp_c for i in self.sensor_ids}
+        self._temp_prev: dict[int, float] = {}
         self.reporter = PoseReporter(
             p, self.sensor_ids, self.encoders, self.incline, config["display"]["clock_view"] == "upstream", self.stats
         )
@@ -278,13 +285,15 @@ class Estimator:
             flags.append("no_gyro")
         self._no_accel_s = 0.0 if u.usable else self._no_accel_s + self.dt
 
-        self.stillness.step(u, u.bias_var)
-        if u.w_raw and self.stillness.time_s >= 0.3:
-            self.stats["gyro_bias_dps"] = {
-                SENSOR_NAMES[s]: [round(math.degrees(v), 4) for v in bias] for s, bias in self.gyro_bias.bias.items()
-            }
-        self.noise.observe(u)
-        self.tracker.step(u, events, flags)
+        tr = self.tracker
+        self.gyro_diff.step(u.w_raw, self.dt)
+        rate_tol = 2.0 * DEG + 3.0 * math.sqrt(u.bias_var)  # the offset may not be known yet
+        windows = self.stillness.step(u, rate_tol, u.gyro_common)
+        if windows:
+            tr.still_windows(windows)
+            self._bias_stats()
+        self.noise.observe(u, tr.filter.rate_map.matrix(float(tr.filter.x[1]))[0][:, 0] if tr.on_pipe else None)
+        tr.step(u, events, flags, self._temperature(u))
 
         if self._still_capture_pending:
             self._still_capture_pending = False
@@ -300,10 +309,38 @@ class Estimator:
         health = self.health
         usable = tuple(s for s in self.sensor_ids if health.healthy(s) and b.n_accel[k, s] > 0)
         gyro_s = tuple(s for s in self.sensor_ids if health.healthy(s) and b.n_gyro[k, s] > 0)
+        both = len(self.sensor_ids) == 2
+        f = self.tracker.filter
         return gather(
-            b, k, self.sensor_ids, t_s, dt, usable, gyro_s, self.mounts, self.gyro_bias.bias,
-            self.gyro_bias.var_of_mean(gyro_s), self.g,
+            b, k, self.sensor_ids, t_s, dt, usable, gyro_s, self.mounts, f.x[GYRO_BIAS].copy(),
+            {s: self.gyro_diff.deviation(s, both) for s in gyro_s}, f.gyro_bias_var(), self.g,
         )
+
+    def _temperature(self, u: UpdateInput) -> float:
+        """The temperature change since the previous update (K, the largest of the
+        sensors'); the drift since the calibration widens the offsets' prior."""
+        change = 0.0
+        drift = 0.0
+        for s, t in u.temp_c.items():
+            prev = self._temp_prev.get(s)
+            if prev is not None:
+                change = max(change, abs(t - prev))
+            self._temp_prev[s] = t
+            cal = self.cal_temp_c.get(s)
+            if cal is not None:
+                drift = max(drift, abs(t - cal))
+        if drift > 0.0:
+            self.tracker.filter.set_offset_drift(float(self.p["accel_tco_mg_per_k"]) * 1e-3 * self.g * drift)
+        return change
+
+    def _bias_stats(self) -> None:
+        """``stats["gyro_bias_dps"]``: each gyro's zero-rate offset as estimated (body frame, deg/s)."""
+        b = self.tracker.filter.x[GYRO_BIAS]
+        both = len(self.sensor_ids) == 2
+        self.stats["gyro_bias_dps"] = {
+            SENSOR_NAMES[s]: [round(math.degrees(float(v)), 4) for v in b + self.gyro_diff.deviation(s, both)]
+            for s in self.sensor_ids
+        }
 
     # ------------------------------------------------------------------ still capture
 

@@ -1,37 +1,79 @@
-"""The filter model: state, process and measurement of a UKF (filterpy) on the
-probe's clock angle and heading.
+"""The filter model: state, process, measurement and their noise, for one probe on one pipe.
 
-State ``x = [omega, alpha, omega_dot, alpha_dot, b_omega, b_alpha]`` (rad,
-rad, rad/s, rad/s, rad/s, rad/s):
+State (:data:`DIM_X` = 16 entries, SI units)::
 
-* Prediction is driven by the gyroscope.  On the pipe the body orientation
-  is ``R_PB(alpha, omega) = Rx(omega) R0(alpha)``, so the body angular rate
-  is ``w_B = omega_dot * a(alpha) + alpha_dot * c(alpha)`` with
-  ``a = R0^T x_P`` (the pipe axis seen from the body) and
-  ``c = vee(R0^T dR0/dalpha)`` (the body normal for a small probe).  The
-  averaged gyro of an update is mapped onto ``(omega_dot, alpha_dot)`` by
-  least squares on ``G = [a c]``; what is left of the gyro offsets after the
-  at-rest estimate shows as a slowly wandering bias ``b`` of those rates
-  (random walk), which the filter estimates (integral action: a residual
-  offset would otherwise hold the angle off by offset x correction time);
-  the angles integrate ``rates - b`` with the trapezoid rule.  Without a
-  gyro the model is constant-velocity.
-* The measurement is the forward model (:mod:`cpe_service.contact.geometry`) for
-  every active accelerometer through its mount: 6 values with both sensors,
-  3 with one.
-* Angles are circular: residual, mean and ``state_add`` functions wrap them,
-  so crossing 0/360 deg never counts a turn.  ``omega`` is kept in
-  [0, 2 pi), ``alpha`` in (-pi, pi].
-* Innovation gating: an update whose normalized innovation squared exceeds
-  the chi-square quantile of ``gate_sigma`` is rejected (taps, pushes).
+    x = [omega, alpha,            clock angle, heading (rad)
+         omega_dot, alpha_dot,    pose rates (rad/s)
+         b_x, b_y, b_z,           zero-rate offset of the gyros in use, body frame (rad/s)
+         o0_x, o0_y, o0_z,        accelerometer offset of s0, its sensor frame (m/s^2)
+         o1_x, o1_y, o1_z,        accelerometer offset of s1, its sensor frame (m/s^2)
+         a_x, a_y, a_z]           body acceleration the pose does not explain, body frame (m/s^2)
 
-filterpy is imported when a filter is built, without scipy.stats
-(:mod:`cpe_service.estimation.filterpy_import`).
+Process (one update of ``dt`` s), driven by the body rate ``u`` that the
+gyroscopes measure (offsets not removed; each sensor's difference from the
+common offset is removed before, :mod:`.stillness`):
+
+* On the pipe ``R_PB(alpha, omega) = Rx(omega) R0(alpha)``, so the body rate is
+  ``w_B = G(alpha) [omega_dot, alpha_dot]`` with ``G = [a c]`` (:class:`RateMap`).
+  The pose rates are the least-squares map of the measured rate without its
+  offset, ``rates' = G^+ (u - b)``, and the angles integrate them with the
+  trapezoid rule, ``theta' = theta + dt (rates + rates') / 2``.  ``G^+`` is
+  taken at the estimated heading, so the whole prediction is linear in the
+  state: ``x' = F x + B u`` and ``P' = F P F^T + Q`` exactly (filterpy's
+  ``predict``).  Without a gyro the pose rates are constant (a Wiener process).
+* The gyro offset ``b`` is a random walk (``gyro_bias_walk``); its variance
+  enters the angles through ``F`` (it grows like ``T^2`` when integrated, as a
+  constant offset does), not as white noise; it moves faster while the
+  temperature changes (``gyro_tco``).
+* The accelerometer offsets are first-order Gauss-Markov: ``o' = phi o``,
+  ``phi = exp(-dt / tau - turn / TURN_RAD)``.  What a sensor reads as its
+  offset is its zero-g offset plus what its residual scale and cross-axis
+  errors make of gravity (``accel_scale_error``), which changes as gravity
+  turns in the sensor's frame: so the offsets decorrelate with the angle
+  ``turn`` (rad) by which gravity turned in the sensor frame over the update,
+  besides time.  Their stationary variance is ``sigma_o(T)^2 + (e g)^2``;
+  what the temperature has changed since the calibration widens
+  ``sigma_o(T)`` and each update's temperature change makes them wander
+  faster (``accel_tco``).
+* The unexplained body acceleration ``a`` (a push, tremor, the lever arm of a
+  turn the model does not follow) is first-order Gauss-Markov too, with a
+  short correlation time (:data:`ACCEL_TAU_S`) and a stationary variance the
+  noise model sets from what the readings show (:mod:`.noise`).  It hits both
+  sensors at once and stays correlated over many updates: a push along the
+  pipe reads like a heading change near 12:00 and 6:00 (the heading's signal
+  lies along the pipe axis there), and only the gyroscope, through this
+  state, tells the two apart.
+
+Measurement: the readings of the usable accelerometers (3 values each, sensor
+frames) are ``z_s = (f_B(alpha, omega) + a) R_BS + o_s + v`` with ``f_B`` the
+forward model (:mod:`cpe_service.contact.geometry`).  Only the two angles enter
+non-linearly, so the update is an unscented transform over ``(omega, alpha)``
+alone (a 3 x 3 grid of sigma points, :func:`angle_points`) plus the exact
+linear-Gaussian terms of every other state: with ``A = P_tt^-1 P_tx`` the regression of the
+state on the angles,
+
+    Cov(x, h) = A^T P_th,     Pxz = A^T P_th + P H_o^T,
+    S = P_hh + H_o A^T P_th + (H_o A^T P_th)^T + H_o P H_o^T + R,
+
+which is what a UKF on the whole augmented state gives (its sigma points along
+the linear states leave ``h`` at the mean angles), at a fraction of the cost:
+``tests/test_filter_model.py`` checks the two against filterpy's own UKF on
+the augmented state (stock Merwe points for the 5-point set; the grid as a
+point set over the augmented state for the grid).  The accelerometer offsets are *estimated* (their gains
+are optimal) or, with ``estimate_offsets=False``, *considered* (Schmidt: their
+gains are zero, their covariance and correlations kept).
+
+Linear pseudo-measurements (:meth:`PoseFilter.update_linear`): the zero rate
+of a still window on the gyro offset (:meth:`PoseFilter.zero_rate`) and the
+rotation the pipe model does not allow (:meth:`PoseFilter.model_rate`).
+
+Angles are circular: ``omega`` in [0, 2 pi), ``alpha`` in (-pi, pi];
+differences are wrapped.  An update whose normalized innovation squared
+exceeds the chi-square quantile of ``gate_sigma`` is rejected (taps, pushes).
 """
 
 from __future__ import annotations
 
-import functools
 import math
 from dataclasses import dataclass
 
@@ -39,69 +81,107 @@ import numpy as np
 
 from ..contact.geometry import STANDARD_GRAVITY, Pipe, Probe, body_rotation, reading_and_jacobian
 from ..errors import GeometryError
-from .ukf import (
-    TWO_PI,
-    _sigma_subtract,
-    _wrap,
-    chi2_quantile,
-    circular_ut,
-    residual_rows,
-    residual_x,
-    state_add,
-    state_mean,
-    wrap_pi,
-)
+from .ukf import TWO_PI, _wrap, chi2_quantile, wrap_pi
+
+DIM_X = 16
+OMEGA, ALPHA = 0, 1
+RATES = slice(2, 4)
+GYRO_BIAS = slice(4, 7)
+#: The unexplained body acceleration's slice of the state.
+ACCEL = slice(13, 16)
+#: Its correlation time (s): tremor and the start and stop of a push.
+ACCEL_TAU_S = 0.3
+#: Gravity turning by this angle in the sensor frame (rad) decorrelates the offsets by 1/e.
+TURN_RAD = 1.0
+#: The accelerometer offsets' slice of the state, per sensor.
+OFFSETS = {0: slice(7, 10), 1: slice(10, 13)}
+
+#: Merwe's scaled sigma points (filterpy's ``MerweScaledSigmaPoints``) with
+#: alpha = 1, beta = 2 and kappa = 1: n + kappa = 3, the spread that matches a
+#: Gaussian's fourth moment in each direction.
+SIGMA_ALPHA, SIGMA_BETA, SIGMA_KAPPA = 1.0, 2.0, 1.0
 
 
-def fx_rows(x: np.ndarray, dt: float, rates: np.ndarray | None = None) -> np.ndarray:
-    """:meth:`PoseFilter._fx` on every row of x (N, 6) at once."""
-    y = x.copy()
-    if rates is None:
-        # x_k+1 = x_k + dt * xdot_k
-        y[:, 0:2] = x[:, 0:2] + dt * x[:, 2:4]
-    else:
-        # xdot_k+1 = u_k+1 - b_k ; x_k+1 = x_k + dt * (xdot_k + xdot_k+1) / 2
-        new = rates - x[:, 4:6]
-        y[:, 0:2] = x[:, 0:2] + 0.5 * dt * (x[:, 2:4] + new)
-        y[:, 2:4] = new
-    y[:, 0] %= TWO_PI
-    y[:, 1] = wrap_pi(y[:, 1])
-    return y
+def sigma_weights(n: int = 2, alpha: float = SIGMA_ALPHA, beta: float = SIGMA_BETA, kappa: float = SIGMA_KAPPA):
+    """(c, Wm, Wc) of Merwe's scaled sigma points (filterpy's
+    ``MerweScaledSigmaPoints``): points ``x +- sqrt(c) L_j`` with ``c = lambda + n``."""
+    lam = alpha**2 * (n + kappa) - n
+    c = lam + n
+    wm = np.full(2 * n + 1, 0.5 / c)
+    wc = wm.copy()
+    wm[0] = lam / c
+    wc[0] = lam / c + (1.0 - alpha**2 + beta)
+    return c, wm, wc
 
 
-@functools.lru_cache(maxsize=None)
-def _filter_classes():
-    """filterpy's sigma points and UKF with their per-sigma-point Python loops done as
-    array operations for this state (same equations, same attributes).  Built on
-    first use: filterpy is imported lazily."""
-    from .filterpy_import import filterpy_kalman
+def angle_points(kind: str) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Sigma points over the two angles in Cholesky coordinates: (xi (N, 2), Wm (N,), Wc (N,));
+    the points are ``theta + L xi_i`` with ``L`` the lower Cholesky factor of ``P_tt``.
 
-    kalman = filterpy_kalman()
-    MerweScaledSigmaPoints, UnscentedKalmanFilter = kalman.MerweScaledSigmaPoints, kalman.UnscentedKalmanFilter
+    ``"merwe"``: the 5 points of :func:`sigma_weights` (``+- sqrt(3)`` on each axis).
+    ``"grid"``: the 3 x 3 Gauss-Hermite product (nodes ``0, +- sqrt(3)``, weights
+    2/3 and 1/6 per axis): the 4 corner points see the product of the two
+    angles, which the 5 axis points cannot.  Near 12:00 and 6:00 the heading is
+    seen through ``sin(omega) x heading``: with the clock angle itself
+    uncertain, the sign of that slope is, and only the corners carry that
+    variance into ``S`` (the axis points would take the heading as observed).
+    """
+    r3 = math.sqrt(3.0)
+    if kind == "merwe":
+        c, wm, wc = sigma_weights()
+        sc = math.sqrt(c)
+        xi = np.array([[0.0, 0.0], [sc, 0.0], [0.0, sc], [-sc, 0.0], [0.0, -sc]])
+        return xi, wm, wc
+    if kind == "grid":
+        nodes = np.array([0.0, r3, -r3])
+        w1 = np.array([2.0 / 3.0, 1.0 / 6.0, 1.0 / 6.0])
+        xi = np.array([[a, b] for a in nodes for b in nodes])
+        w = np.array([wa * wb for wa in w1 for wb in w1])
+        return xi, w, w.copy()
+    raise ValueError(f"unknown sigma points {kind!r}")
 
-    class CircularSigmaPoints(MerweScaledSigmaPoints):
-        def sigma_points(self, x, P):
-            # chi_0 = x ; chi_k = x + U_k ; chi_n+k = x - U_k  (U: upper Cholesky of (lambda + n) P)
-            n = self.n
-            lambda_ = self.alpha**2 * (n + self.kappa) - n
-            u = np.linalg.cholesky((lambda_ + n) * np.asarray(P, dtype=float)).T
-            x = np.asarray(x, dtype=float)
-            sigmas = np.concatenate([x[None, :], x + u, x - u])
-            sigmas[:, 0] %= TWO_PI
-            sigmas[:, 1] = wrap_pi(sigmas[:, 1])
-            return sigmas
 
-    class CircularUKF(UnscentedKalmanFilter):
-        def compute_process_sigmas(self, dt, fx=None, **fx_args):
-            # chi_f = f(chi, dt) for every sigma point at once
-            self.sigmas_f = fx_rows(self.points_fn.sigma_points(self.x, self.P), dt, **fx_args)
+@dataclass(frozen=True)
+class ModelNoise:
+    """The model's noise parameters (SI; 1-sigma unless said).
 
-        def cross_variance(self, x, z, sigmas_f, sigmas_h):
-            # Pxz = sum_i Wc_i (chi_f,i - x)(h_i - z)^T
-            return (residual_rows(sigmas_f, x).T * self.Wc) @ (sigmas_h - z)
+    Attributes:
+        gyro_noise: per-axis noise of one update's mean body rate (rad/s).
+        gyro_scale_error: scale and cross-axis error of the gyroscopes (fraction of the rate).
+        scale_corr_updates: updates over which the scale error stays correlated
+            (it counts ``sqrt(scale_corr_updates)`` times as white noise).
+        gyro_bias_walk: random walk of the zero-rate offset (rad/s per sqrt(s)).
+        gyro_tco: the zero-rate offset's temperature coefficient (rad/s per K).
+        offset_std: stationary 1-sigma of each accelerometer offset at the
+            calibration temperature (m/s^2).
+        offset_tau_s: the offsets' correlation time (s).
+        accel_tco: the accelerometer offsets' temperature coefficient (m/s^2 per K).
+        accel_scale_error: residual scale and cross-axis error of the accelerometers after
+            calibration (fraction): an error that reads as an offset which changes with the
+            sensor's orientation.
+        angular_accel: angular acceleration driving the pose rates without a gyro (rad/s^2).
+    """
 
-    return CircularSigmaPoints, CircularUKF
+    gyro_noise: float
+    gyro_scale_error: float
+    scale_corr_updates: float
+    gyro_bias_walk: float
+    gyro_tco: float
+    offset_std: float
+    offset_tau_s: float
+    accel_tco: float
+    accel_scale_error: float = 0.0
+    angular_accel: float = 0.5
 
+
+@dataclass
+class UpdateResult:
+    """What one update did."""
+
+    nis: float  # normalized innovation squared
+    threshold: float  # gate (chi-square quantile)
+    accepted: bool
+    dof: int
 
 class RateMap:
     """Maps a body angular rate onto (omega_dot, alpha_dot) on the cylinder.
@@ -119,6 +199,7 @@ class RateMap:
         self._g = np.zeros((3, 2))
         self._pinv = np.zeros((2, 3))
         self._r0 = np.eye(3)
+        self._normal = np.zeros(3)
 
     def matrix(self, alpha: float) -> tuple[np.ndarray, np.ndarray]:
         """(G (3x2), pinv(G) (2x3)) at heading alpha (rad)."""
@@ -131,9 +212,17 @@ class RateMap:
             c = np.array([s[2, 1], s[0, 2], s[1, 0]])
             self._g = np.stack([a, c], -1)
             self._pinv = np.linalg.pinv(self._g)
+            nv = np.cross(a, c)
+            self._normal = nv / max(float(np.linalg.norm(nv)), 1e-12)
             self._r0 = r[1]
             self._alpha = float(alpha)
         return self._g, self._pinv
+
+    def off_axis(self, alpha: float) -> np.ndarray:
+        """Unit body-frame axis about which the pipe model allows no rotation at
+        heading alpha: ``a x c`` normalized (cached like :meth:`matrix`)."""
+        self.matrix(alpha)
+        return self._normal
 
     def top_rotation(self, alpha: float) -> np.ndarray:
         """R0(alpha) = R_PB at omega = 0 (cached like :meth:`matrix`)."""
@@ -164,27 +253,25 @@ class RateMap:
         return rates, off
 
 
-@dataclass
-class UpdateResult:
-    """What one accelerometer update did."""
-
-    nis: float  # normalized innovation squared
-    threshold: float  # gate (chi-square quantile)
-    accepted: bool
-    dof: int
-
-
-DIM_X = 6
-
-
 class PoseFilter:
-    """UKF on ``[omega, alpha, omega_dot, alpha_dot, b_omega, b_alpha]`` for one probe on one pipe.
+    """The pose filter of one probe on one pipe (see the module docstring).
 
     Args:
         probe, pipe: geometry (SI).
         mounts: R_BS of each sensor, by sensor index.
+        noise: the model's noise parameters.
         g: gravity (m/s^2).
         gate_sigma: innovation gate as a normal z (e.g. 4).
+        gyro_bias_std: 1-sigma of the gyro offset before anything is learnt (rad/s).
+        estimate_offsets: estimate the accelerometer offsets (True) or consider them (Schmidt).
+        sigma: the angles' sigma points (:func:`angle_points`).
+        nonlinear_updates: updates over which the error of the Gaussian update's
+            linearization persists (see :meth:`update`); 1: none.
+
+    ``x`` and ``P`` are the state and covariance; a new filter has zero angles
+    and rates, zero offsets with their prior covariance, and is started at a
+    pose by :meth:`initialize_pose`.  ``F`` and ``Q`` are the last
+    prediction's transition and process noise (``x' = F x + B u``, wrapped).
     """
 
     def __init__(
@@ -192,207 +279,300 @@ class PoseFilter:
         probe: Probe,
         pipe: Pipe,
         mounts: dict[int, np.ndarray],
+        noise: ModelNoise,
         g: float = STANDARD_GRAVITY,
         gate_sigma: float = 4.0,
+        gyro_bias_std: float = math.radians(0.5),
+        estimate_offsets: bool = True,
+        sigma: str = "grid",
+        nonlinear_updates: float = 1.0,
     ) -> None:
-        sigma_points, ukf_class = _filter_classes()
         self.probe = probe
         self.pipe = pipe
         self.mounts = {k: np.asarray(v, dtype=float) for k, v in mounts.items()}
+        self.noise = noise
         self.g = float(g)
         self.gate_sigma = float(gate_sigma)
+        self.estimate_offsets = bool(estimate_offsets)
         self.rate_map = RateMap(probe, pipe)
-        points = sigma_points(DIM_X, alpha=1.0, beta=2.0, kappa=0.0, subtract=_sigma_subtract)
-        self.ukf = ukf_class(
-            dim_x=DIM_X,
-            dim_z=6,
-            dt=0.01,
-            hx=self._hx_row,
-            fx=self._fx,
-            points=points,
-            x_mean_fn=state_mean,
-            residual_x=residual_x,
-            state_add=state_add,
-        )
-        self._gates = {k: chi2_quantile(k, self.gate_sigma) for k in (3, 6)}
-        self._floor_cache: tuple | None = None
-        self._floor_tol = math.radians(0.2)
+        self.offset_var = noise.offset_std**2  # stationary variance of each offset now (m/s^2)^2
+        self.x = np.zeros(DIM_X)
+        self.P = np.zeros((DIM_X, DIM_X))
+        self.P[GYRO_BIAS, GYRO_BIAS] = np.eye(3) * gyro_bias_std**2
+        self.P[7:13, 7:13] = np.eye(6) * (self.offset_var + (noise.accel_scale_error * self.g) ** 2)
+        self.accel_var = 0.0  # stationary variance of the unexplained acceleration now ((m/s^2)^2)
+        self._h_lin: dict[tuple[int, ...], np.ndarray] = {}
+        self._xi, self.Wm, self.Wc = angle_points(sigma)
+        self.nonlinear_updates = float(nonlinear_updates) if sigma == "grid" else 1.0
+        self._gates: dict[tuple[int, float], float] = {}
+        from .filterpy_import import filterpy_kalman
 
-    # ------------------------------------------------------------------ models
+        self._kf_predict = filterpy_kalman().predict  # filterpy's linear Kalman prediction
+        self.F = np.eye(DIM_X)
+        self.Q = np.zeros((DIM_X, DIM_X))
 
-    @staticmethod
-    def _fx(x: np.ndarray, dt: float, rates: np.ndarray | None = None) -> np.ndarray:
-        """State transition over dt (s).
+    # ------------------------------------------------------------------ set-up
 
-        With gyro-derived rates u: rates = u - b, angles += dt (rate_prev +
-        rate)/2 (trapezoid).  Without: angles += dt rate (constant velocity).
-        The biases b are constant here (their random walk is in Q).
+    def initialize_pose(self, omega: float, alpha: float, cov_angles: np.ndarray, rate_std: float = 0.2) -> None:
+        """Start at (omega, alpha) rad with a 2x2 covariance (rad^2) and rates 0 +- rate_std
+        (rad/s).  The gyro and accelerometer offsets keep their estimate and
+        covariance (they belong to the sensors, not to the placement); the new
+        pose is independent of them until the next update correlates them."""
+        x, p = self.x, self.P
+        x[OMEGA] = omega % TWO_PI
+        x[ALPHA] = _wrap(alpha)
+        x[RATES] = 0.0
+        p[:4, :] = 0.0
+        p[:, :4] = 0.0
+        p[:2, :2] = cov_angles
+        p[2, 2] = p[3, 3] = rate_std**2
+
+    def set_offset_drift(self, drift_mps2: float) -> None:
+        """The accelerometer offsets may have drifted by ``drift_mps2`` (1-sigma per
+        axis) since the calibration (temperature): their stationary variance
+        becomes ``offset_std^2 + drift^2`` and their covariance grows to it."""
+        new = self.noise.offset_std**2 + float(drift_mps2) ** 2
+        if new > self.offset_var:
+            # P_oo += (new - old) I: a wider prior, the estimate kept
+            self.P[7:13, 7:13] += np.eye(6) * (new - self.offset_var)
+        self.offset_var = new
+
+    def mirror(self) -> None:
+        """Move to the twin pose that reads the same on a level pipe,
+        ``(alpha + pi, 2 pi - omega)``, with ``omega_dot`` negated: the covariance
+        is ``D P D`` with D = diag(-1, 1, -1, 1, ...) (the sign of P[0, 1] flips)."""
+        x = self.x
+        x[OMEGA] = (-x[OMEGA]) % TWO_PI
+        x[ALPHA] = _wrap(x[ALPHA] + math.pi)
+        x[2] = -x[2]
+        d = np.ones(DIM_X)
+        d[0] = d[2] = -1.0
+        self.P = self.P * np.outer(d, d)
+
+    @property
+    def gyro_bias(self) -> np.ndarray:
+        """The estimated gyro offset, body frame (rad/s)."""
+        return self.x[GYRO_BIAS]
+
+    def gyro_bias_var(self) -> float:
+        """The largest variance of the gyro offset along any axis (rad^2/s^2)."""
+        return float(np.linalg.eigvalsh(self.P[GYRO_BIAS, GYRO_BIAS])[-1])
+
+    # ------------------------------------------------------------------ process
+
+    def predict(
+        self, dt: float, u: np.ndarray | None, dtemp_k: float = 0.0, turn_rad: float = 0.0, accel_var: float | None = None
+    ) -> float:
+        """The prior over dt (s): ``x' = F x + B u``, ``P' = F P F^T + Q``.
+
+        Args:
+            u: the body rate the gyros measure (rad/s, offsets not removed), or None.
+            dtemp_k: the sensors' temperature change over dt (K).
+            turn_rad: the angle by which gravity turned in the sensors' frame over dt (rad).
+            accel_var: the stationary variance of the unexplained body acceleration from
+                now on ((m/s^2)^2 per axis; None: unchanged).
+        Returns:
+            the off-model body rate (rad/s): the part of ``u - b`` that the pipe
+            model cannot make (0 without a gyro).
         """
-        y = x.copy()
-        if rates is None:
-            # x_k+1 = x_k + dt * xdot_k
-            y[0:2] = x[0:2] + dt * x[2:4]
+        x, n = self.x, self.noise
+        f = np.eye(DIM_X)
+        q = np.zeros((DIM_X, DIM_X))
+        bu = np.zeros(DIM_X)  # B u: what the gyro rate adds
+        off = 0.0
+        if u is not None:
+            g_mat, pinv = self.rate_map.matrix(float(x[ALPHA]))
+            u = np.asarray(u, dtype=float)
+            w = u - x[GYRO_BIAS]
+            off = float(np.linalg.norm(w - g_mat @ (pinv @ w)))
+            rate = float(np.linalg.norm(w))
+            # rates' = G+ (u - b) ; theta' = theta + dt (rates + rates') / 2
+            gu = pinv @ u
+            bu[0:2] = 0.5 * dt * gu
+            bu[2:4] = gu
+            f[0:2, 2:4] = 0.5 * dt * np.eye(2)
+            f[0:2, GYRO_BIAS] = -0.5 * dt * pinv
+            f[2:4, 2:4] = 0.0
+            f[2:4, GYRO_BIAS] = -pinv
+            # the rate noise: gyro noise, scale error (correlated), and the off-model rate
+            var_u = n.gyro_noise**2 + n.scale_corr_updates * (n.gyro_scale_error * rate) ** 2
+            qr = var_u * (pinv @ pinv.T) + off**2 * np.eye(2)
+            q[0:2, 0:2] = 0.25 * dt * dt * qr
+            q[0:2, 2:4] = q[2:4, 0:2] = 0.5 * dt * qr
+            q[2:4, 2:4] = qr
         else:
-            # xdot_k+1 = u_k+1 - b_k ; x_k+1 = x_k + dt * (xdot_k + xdot_k+1) / 2
-            new = rates - x[4:6]
-            y[0:2] = x[0:2] + 0.5 * dt * (x[2:4] + new)
-            y[2:4] = new
-        y[0] = y[0] % TWO_PI
-        y[1] = _wrap(y[1])
-        return y
+            # constant pose rates, white angular acceleration (discrete Wiener process)
+            f[0:2, 2:4] = dt * np.eye(2)
+            va = n.angular_accel**2
+            q[0:2, 0:2] = np.eye(2) * dt**4 / 4.0 * va
+            q[0:2, 2:4] = q[2:4, 0:2] = np.eye(2) * dt**3 / 2.0 * va
+            q[2:4, 2:4] = np.eye(2) * dt**2 * va
+        # gyro offset: random walk, faster while the temperature changes
+        q[GYRO_BIAS, GYRO_BIAS] = np.eye(3) * (n.gyro_bias_walk**2 * dt + (n.gyro_tco * dtemp_k) ** 2)
+        # accelerometer offsets: Gauss-Markov in time and in the angle gravity turned, o' = phi o
+        phi = math.exp(-dt / n.offset_tau_s - turn_rad / TURN_RAD)
+        f[7:13, 7:13] = np.eye(6) * phi
+        stationary = self.offset_var + (n.accel_scale_error * self.g) ** 2
+        q[7:13, 7:13] = np.eye(6) * ((1.0 - phi * phi) * stationary + (n.accel_tco * dtemp_k) ** 2)
+        # unexplained acceleration: Gauss-Markov, a' = phi_a a
+        if accel_var is not None:
+            self.accel_var = float(accel_var)
+        phi_a = math.exp(-dt / ACCEL_TAU_S)
+        f[ACCEL, ACCEL] = np.eye(3) * phi_a
+        q[ACCEL, ACCEL] = np.eye(3) * ((1.0 - phi_a * phi_a) * self.accel_var)
+        # filterpy's Kalman prediction: x' = F x + B u, P' = F P F^T + Q (then the angles wrapped)
+        x, p = self._kf_predict(x, self.P, f, q, u=bu, B=1.0)
+        x[OMEGA] = x[OMEGA] % TWO_PI
+        x[ALPHA] = _wrap(float(x[ALPHA]))
+        self.x = x
+        self.P = 0.5 * (p + p.T)
+        self.F, self.Q = f, q
+        return off
 
-    @staticmethod
-    def _hx_row(x: np.ndarray, rows) -> np.ndarray:
-        # The measurement sigmas are computed in one vectorized batch by
-        # measure() (same order as ukf.sigmas_f); filterpy asks for them one
-        # point at a time, so hand them over in order.
-        return next(rows)
+    # ------------------------------------------------------------------ measurement
 
-    def measure(self, sigmas: np.ndarray, sensors: tuple[int, ...]) -> np.ndarray:
-        """Forward model for state rows (N, 4): (N, 3*len(sensors)) m/s^2."""
-        f_b, _, valid = reading_and_jacobian(sigmas[:, 1], sigmas[:, 0], self.probe, self.pipe, self.g)
+    def measure(self, angles: np.ndarray, sensors: tuple[int, ...]) -> np.ndarray:
+        """Forward model (no offsets) at angle rows (N, 2) [omega, alpha]: (N, 3 len(sensors)) m/s^2."""
+        f_b, _, valid = reading_and_jacobian(angles[:, 1], angles[:, 0], self.probe, self.pipe, self.g)
         if not np.all(valid):
             raise GeometryError("a sigma point left the poses where the probe rests on three contacts")
         return np.concatenate([f_b @ self.mounts[s] for s in sensors], axis=-1)
 
-    # ------------------------------------------------------------------ API
-
-    def initialize(
-        self,
-        omega: float,
-        alpha: float,
-        cov_angles: np.ndarray,
-        rate_std: float = 0.2,
-        bias: np.ndarray | None = None,
-        bias_std: float = math.radians(0.1),
-    ) -> None:
-        """Start at (omega, alpha) rad with a 2x2 covariance (rad^2), rates
-        0 +- rate_std (rad/s) and rate biases ``bias`` (default 0) +- bias_std."""
-        b = np.zeros(2) if bias is None else np.asarray(bias, dtype=float)
-        self.ukf.x = np.array([omega % TWO_PI, _wrap(alpha), 0.0, 0.0, b[0], b[1]])
-        p = np.zeros((DIM_X, DIM_X))
-        p[:2, :2] = cov_angles
-        p[2, 2] = p[3, 3] = rate_std**2
-        p[4, 4] = p[5, 5] = bias_std**2
-        self.ukf.P = p
-        self.ukf.x_post = self.ukf.x.copy()
-        self.ukf.P_post = p.copy()
-
-    @property
-    def x(self) -> np.ndarray:
-        return self.ukf.x
-
-    @property
-    def P(self) -> np.ndarray:
-        return self.ukf.P
-
-    def predict(
-        self,
-        dt: float,
-        w_body: np.ndarray | None,
-        rate_std: float,
-        accel_std: float = 0.5,
-        bias_walk: float = math.radians(0.01),
-    ) -> float:
-        """Prior over dt (s) from the body rate w_B (rad/s, at-rest offsets removed) or none.
-
-        Args:
-            rate_std: 1-sigma of the gyro-derived pose rates (rad/s): noise,
-                scale errors, off-model motion.
-            accel_std: angular acceleration 1-sigma (rad/s^2) for the
-                constant-velocity model without a gyro.
-            bias_walk: random walk of the rate biases (rad/s per sqrt(s)).
-        Returns:
-            the off-model body rate (rad/s, 0 without a gyro).
-        """
-        q = np.zeros((DIM_X, DIM_X))
-        # rate biases: random walk, q = walk^2 dt
-        q[4, 4] = q[5, 5] = bias_walk**2 * dt
-        off = 0.0
-        if w_body is not None:
-            rates, off = self.rate_map.pose_rates(float(self.ukf.x[1]), w_body)
-            var = rate_std**2 + off**2
-            # angle noise from the integrated rate noise: (dt * sigma)^2 ; rates: sigma^2
-            q[0, 0] = q[1, 1] = (dt**2) * var
-            q[2, 2] = q[3, 3] = var
-            q[0, 2] = q[2, 0] = q[1, 3] = q[3, 1] = 0.5 * dt * var
-            self.ukf.Q = q
-            self.ukf.predict(dt=dt, UT=circular_ut, rates=rates)
-        else:
-            var = accel_std**2
-            # white angular acceleration: discrete Wiener process
-            q[0, 0] = q[1, 1] = dt**4 / 4.0 * var
-            q[0, 2] = q[2, 0] = q[1, 3] = q[3, 1] = dt**3 / 2.0 * var
-            q[2, 2] = q[3, 3] = dt**2 * var
-            self.ukf.Q = q
-            self.ukf.predict(dt=dt, UT=circular_ut)
-        self.ukf.P = 0.5 * (self.ukf.P + self.ukf.P.T)
-        return off
+    def _gate(self, dof: int, z_sigma: float | None = None) -> float:
+        """The chi-square quantile of ``dof`` degrees at ``z_sigma`` (the filter's gate when None)."""
+        key = (dof, self.gate_sigma if z_sigma is None else float(z_sigma))
+        g = self._gates.get(key)
+        if g is None:
+            g = self._gates[key] = chi2_quantile(*key)
+        return g
 
     def update(self, z: np.ndarray, sensors: tuple[int, ...], r: np.ndarray, force: bool = False) -> UpdateResult:
-        """Correct with accelerometer readings z (3 per sensor, m/s^2, sensor frames).
+        """Correct with accelerometer readings z (3 per sensor, sensor frames, m/s^2).
 
         Args:
-            r: measurement covariance (m/s^2)^2: a (len(z),) diagonal or a full matrix.
-            force: skip the gate (used right after acquisition).
+            r: measurement covariance ((m/s^2)^2): a (len(z),) diagonal or a full matrix.
+            force: skip the gate (right after an acquisition).
+        Raises:
+            GeometryError: a sigma point left the poses on three contacts.
+            numpy.linalg.LinAlgError: the angles' covariance is not positive definite.
         """
-        ukf = self.ukf
-        h = self.measure(ukf.sigmas_f, sensors)
-        dof = h.shape[1]
-        # predicted measurement and innovation covariance (unscented transform)
-        zp = ukf.Wm @ h
-        dz = h - zp
+        x, p = self.x, self.P
+        ptt = p[:2, :2]
+        # sigma points over the angles: theta +- sqrt(c) L_j, L the lower Cholesky factor of P_tt
+        l11 = ptt[0, 0]
+        if not l11 > 0.0:
+            raise np.linalg.LinAlgError("the clock angle's variance is not positive")
+        l11 = math.sqrt(l11)
+        l21 = ptt[1, 0] / l11
+        l22 = ptt[1, 1] - l21 * l21
+        if not l22 > 0.0:
+            raise np.linalg.LinAlgError("the angles' covariance is not positive definite")
+        l22 = math.sqrt(l22)
+        # dtheta_i = L xi_i
+        xi = self._xi
+        dth = np.empty_like(xi)
+        dth[:, 0] = l11 * xi[:, 0]
+        dth[:, 1] = l21 * xi[:, 0] + l22 * xi[:, 1]
+        h = self.measure(x[:2] + dth, sensors)
+        wm, wc = self.Wm, self.Wc
+        h_mean = wm @ h
+        dh = h - h_mean
+        p_hh = (dh.T * wc) @ dh
+        p_th = (dth.T * wc) @ dh  # Cov(theta, h)
+        # Cov(x, h) = P_xt P_tt^-1 P_th: every state's regression on the angles
+        c_xh = np.linalg.solve(ptt, p[:2, :]).T @ p_th
+        h_lin = self.linear_measurement(sensors)
+        # z = h(theta) + H_L x + v:  Pxz = Cov(x, h) + P H_L^T ;  S = Cov(h + H_L x) + R
+        p_hl = p @ h_lin.T
+        p_xz = c_xh + p_hl
+        c_lh = h_lin @ c_xh
         r_mat = np.diag(r) if np.ndim(r) == 1 else np.asarray(r, dtype=float)
-        s = (dz.T * ukf.Wc) @ dz + r_mat
-        y = z - zp
-        # NIS = y^T S^-1 y
-        nis = float(y @ np.linalg.solve(s, y))
-        gate = self._gates.get(dof) or chi2_quantile(dof, self.gate_sigma)
+        s_mat = p_hh + c_lh + c_lh.T + h_lin @ p_hl + r_mat
+        if self.nonlinear_updates > 1.0:
+            s_mat = s_mat + (self.nonlinear_updates - 1.0) * self.interaction_cov(h)
+        y = np.asarray(z, dtype=float) - (h_mean + h_lin @ x)
+        return self._correct(y, p_xz, s_mat, force)
+
+    def interaction_cov(self, h: np.ndarray) -> np.ndarray:
+        """The part of ``P_hh`` that the product of the two angles' errors makes (m/s^2)^2,
+        from the grid's corners: ``sum_c w_c D_c D_c^T`` with
+        ``D = h(a, b) - h(a, 0) - h(0, b) + h(0, 0)``.
+
+        Near 12:00 and 6:00 the readings see the heading through ``omega x heading``
+        (the heading turns the small tilt): where the clock angle's error is as large
+        as the clock angle, the slope's very sign is unknown, and that error is the
+        same at every update while the state's errors last.  :meth:`update` counts
+        it ``nonlinear_updates`` times, once per that many updates, not as white noise."""
+        # grid order: index 3 i + j for nodes (0, +r3, -r3) of each angle
+        d = h[[4, 5, 7, 8]] - h[[3, 3, 6, 6]] - h[[1, 2, 1, 2]] + h[0]
+        return (d.T * self.Wm[[4, 5, 7, 8]]) @ d
+
+    def linear_measurement(self, sensors: tuple[int, ...]) -> np.ndarray:
+        """``H_L`` (3k x DIM_X): how the readings of ``sensors`` depend on the linear states,
+        ``z_s += o_s + R_BS^T a`` (zero on the angles, rates and gyro offset)."""
+        h = self._h_lin.get(sensors)
+        if h is None:
+            h = np.zeros((3 * len(sensors), DIM_X))
+            for j, k in enumerate(sensors):
+                h[3 * j : 3 * j + 3, OFFSETS[k]] = np.eye(3)
+                h[3 * j : 3 * j + 3, ACCEL] = self.mounts[k].T
+            self._h_lin[sensors] = h
+        return h
+
+    def update_linear(
+        self, h_mat: np.ndarray, y: np.ndarray, r: np.ndarray, force: bool = False, gate_sigma: float | None = None
+    ) -> UpdateResult:
+        """A linear measurement ``z = H x + v`` given its innovation ``y = z - H x``
+        (the pseudo-measurements): ``Pxz = P H^T``, ``S = H P H^T + R``; gated at
+        ``gate_sigma`` (the filter's own gate when None)."""
+        p_xz = self.P @ h_mat.T
+        s_mat = h_mat @ p_xz + np.atleast_2d(r)
+        return self._correct(np.atleast_1d(y), p_xz, s_mat, force, gate_sigma)
+
+    def _correct(
+        self, y: np.ndarray, p_xz: np.ndarray, s_mat: np.ndarray, force: bool, gate_sigma: float | None = None
+    ) -> UpdateResult:
+        """Gate, then ``x += K y`` and ``P -= K Pxz^T`` (optimal gain ``K = Pxz S^-1``); with the
+        offsets considered, their rows of K are zero and
+        ``P = P - K Pxz^T - Pxz K^T + K S K^T``."""
+        dof = y.size
+        sol = np.linalg.solve(s_mat, np.column_stack([y, p_xz.T]))
+        nis = float(y @ sol[:, 0])
+        gate = self._gate(dof, gate_sigma)
         if not force and nis > gate:
-            ukf.x_post = ukf.x.copy()
-            ukf.P_post = ukf.P.copy()
             return UpdateResult(nis, gate, False, dof)
-        ukf.update(z, R=r_mat, hx=self._hx_row, rows=iter(h))
-        ukf.P = 0.5 * (ukf.P + ukf.P.T)
+        k = sol[:, 1:].T  # (n, m) = Pxz S^-1
+        if self.estimate_offsets:
+            p = self.P - k @ p_xz.T
+        else:
+            k[7:13] = 0.0
+            kp = k @ p_xz.T
+            p = self.P - kp - kp.T + k @ s_mat @ k.T
+        x = self.x
+        x += k @ y
+        x[OMEGA] = x[OMEGA] % TWO_PI
+        x[ALPHA] = _wrap(float(x[ALPHA]))
+        self.P = 0.5 * (p + p.T)
         return UpdateResult(nis, gate, True, dof)
 
-    def consider_heading(self) -> None:
-        """Undo the last update's correction of the heading, Schmidt style.
+    def zero_rate(
+        self, mean_rate: np.ndarray, var: float, force: bool = False, gate_sigma: float | None = None
+    ) -> UpdateResult:
+        """A still window: the mean body rate the gyros measured over it (rad/s, offsets
+        not removed) is the offset, ``u = b + v`` with ``var`` (rad^2/s^2) per axis."""
+        h = np.zeros((3, DIM_X))
+        h[:, GYRO_BIAS] = np.eye(3)
+        y = np.asarray(mean_rate, float) - self.x[GYRO_BIAS]
+        return self.update_linear(h, y, np.eye(3) * var, force, gate_sigma)
 
-        Where gravity hardly sees the heading, the accelerometers' residual
-        offsets (which the filter does not model) would pull it along the
-        poses that read alike; the heading is then a *consider* state: its
-        estimate is not corrected and its variance not reduced, while its
-        correlations are kept.  With K' the gain whose heading row is zero and
-        Pxz = K S the cross-covariance:
-        ``x+ = x- + K' y``, ``P+ = P- - K' Pxz^T - Pxz K'^T + K' S K'^T``.
-        """
-        ukf = self.ukf
-        k = np.array(ukf.K, dtype=float)
-        pxz = k @ ukf.S
-        kc = k.copy()
-        kc[1, :] = 0.0
-        # x+ = x- + K' y
-        ukf.x = state_add(ukf.x_prior.copy(), kc @ ukf.y)
-        # P+ = P- - K' Pxz^T - Pxz K'^T + K' S K'^T
-        p = ukf.P_prior - kc @ pxz.T - pxz @ kc.T + kc @ ukf.S @ kc.T
-        ukf.P = 0.5 * (p + p.T)
-        ukf.x_post = ukf.x.copy()
-        ukf.P_post = ukf.P.copy()
-
-    def floor_cov(self, bias_std: float, sensors: tuple[int, ...]) -> np.ndarray:
-        """:func:`bias_floor` at the current state (cached while the pose moves
-        less than 0.2 deg)."""
-        if not sensors:
-            return np.full((2, 2), np.inf)
-        w, a = float(self.ukf.x[0]), float(self.ukf.x[1])
-        key = (sensors, bias_std)
-        c = self._floor_cache
-        if c is not None and c[0] == key and abs(_wrap(w - c[1])) < self._floor_tol and abs(_wrap(a - c[2])) < self._floor_tol:
-            return c[3]
-        out = bias_floor(w, a, self.probe, self.pipe, [self.mounts[s] for s in sensors], bias_std, self.g)
-        self._floor_cache = (key, w, a, out)
-        return out
+    def model_rate(self, u: np.ndarray, var: float, gate_sigma: float | None = None) -> UpdateResult:
+        """On the pipe the body cannot turn about ``n = a x c``: the measured rate along
+        it is the offset's, ``n . u = n . b + v`` with ``var`` (rad^2/s^2)."""
+        nv = self.rate_map.off_axis(float(self.x[ALPHA]))
+        h = np.zeros((1, DIM_X))
+        h[0, GYRO_BIAS] = nv
+        y = np.array([float(nv @ (np.asarray(u, float) - self.x[GYRO_BIAS]))])
+        return self.update_linear(h, y, np.array([[var]]), gate_sigma=gate_sigma)
 
 
 _DELTAS = np.radians([0.01, 0.03, 0.1, 0.3, 0.6, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 20.0, 30.0, 60.0])

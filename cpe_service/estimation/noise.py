@@ -1,16 +1,30 @@
-"""The filter's noise model: how uncertain each gyro-driven prediction and each
-accelerometer reading is.
+"""The measurement noise of the accelerometer readings, and how much the body accelerates
+in ways the pose does not explain.
 
-Process: the gyro-derived pose rates carry the gyro noise, what is left of
-the zero-rate offset, and the scale and cross-axis errors (``gyro_scale_error``
-of the rate, correlated over about 1 s, so each update carries
-``sqrt(rate_hz * 1 s)`` times its white share).
+Each reading is ``z_s = (f_B + a) R_BS + o_s + v_s``: the offsets ``o_s`` and the
+unexplained body acceleration ``a`` are states of the filter (:mod:`.model`),
+so ``v`` holds only what is white from one update to the next:
 
-Measurement, per axis of each reading: the noise of the update's mean, the
-vibration within the update, the unmodelled acceleration (``|f| - g`` smoothed
-over 0.1 s: a push; the recent bin-to-bin jitter: tremor) and the rotation
-(lever arm, hand motion), plus a consider term for the accelerometers'
-residual offsets along the heading's measurement direction.
+* each sensor's own noise of the update's mean (``accel_noise_mps2``, per
+  axis, independent between sensors);
+* the vibration within the update (the within-bin variance over the number of
+  samples), which hits both sensors at once: a body-frame acceleration with
+  ``z_s += a_B R_BS``, so it enters ``R`` as ``M (var I) M^T`` with
+  ``M = [R_BS0^T; R_BS1^T]``: correlated across the two sensors (two sensors
+  cannot average away a common acceleration).
+
+* the tremor (a hand's 8-12 Hz: the bin-to-bin jitter above the sensor
+  noise), common to both sensors too, and fast enough to be white from one
+  update to the next.
+
+The acceleration state's stationary variance (:meth:`NoiseModel.accel_var`)
+comes from what the readings show of accelerations that last: ``|f| - g``
+smoothed over 0.1 s (a push along gravity), the reading's component along
+the pipe axis, which gravity never has on a level pipe (an axial push:
+``|f| - g`` is blind to horizontal accelerations), with its slow part
+(incline, mount) taken out, and the body rate (lever arm, hand motion).
+Their correlation over many updates is the state's (the model's
+Gauss-Markov time), not a fixed factor.
 """
 
 from __future__ import annotations
@@ -19,40 +33,51 @@ import math
 
 import numpy as np
 
-from ..contact.geometry import Pipe, Probe, reading_and_jacobian
-from .ukf import wrap_pi
 from .update import UpdateInput
-
-DEG = math.pi / 180.0
 
 
 class NoiseModel:
-    """Process and measurement noise, with the few running statistics they need.
+    """Measurement noise, with the few running statistics it needs.
 
     Args:
         params: the ``[estimator]`` section (numbers).
         rate_hz: update rate (Hz).
         g: gravity (m/s^2).
+        mounts: R_BS by sensor.
     """
 
-    def __init__(self, params: dict[str, float], rate_hz: float, g: float) -> None:
+    CORR_UPDATES = 5.0  # tremor and pushes: neighbouring updates are correlated
+
+    def __init__(self, params: dict[str, float], rate_hz: float, g: float, mounts: dict[int, np.ndarray]) -> None:
         self.p = params
         self.rate_hz = float(rate_hz)
         self.dt = 1.0 / self.rate_hz
         self.g = float(g)
+        self.mounts = mounts
         self.jitter = 0.0  # recent per-axis variance of bin-to-bin accel changes, (m/s^2)^2
         self.mag_ema = 0.0  # |f| - g smoothed over 0.1 s, m/s^2
+        self.axial_ema = 0.0  # f_B . pipe axis, smoothed over 0.1 s, m/s^2
+        self.axial_slow = math.nan  # ... over 3 s (incline, mount)
         self._z_prev: dict[int, np.ndarray] = {}
-        # the heading secant of the consider term: (sensors, alpha, omega, half-width, unit vector or None)
-        self._secant: tuple | None = None
+        self._mm: dict[tuple[int, ...], np.ndarray] = {}
 
-    def observe(self, u: UpdateInput) -> None:
-        """Running statistics: ``|f| - g`` over 0.1 s and the EMA (0.2 s) of the per-axis
-        variance of bin-to-bin reading changes (tremor and vibration slower than one
-        update, which the within-update variance does not see)."""
+    def observe(self, u: UpdateInput, axis_b: np.ndarray | None = None) -> None:
+        """Running statistics: ``|f| - g`` and the axial component over 0.1 s, and the
+        EMA (0.2 s) of the per-axis variance of bin-to-bin reading changes.
+
+        Args:
+            axis_b: the pipe axis in the body frame at the current pose (None off the pipe).
+        """
+        a = min(1.0, self.dt / 0.1)
         if u.usable:
             m = float(np.mean([np.linalg.norm(u.readings[s]) for s in u.usable])) - self.g
-            self.mag_ema += min(1.0, self.dt / 0.1) * (m - self.mag_ema)
+            self.mag_ema += a * (m - self.mag_ema)
+            if axis_b is not None and u.f_body is not None:
+                ax = float(u.f_body @ axis_b)
+                self.axial_ema += a * (ax - self.axial_ema)
+                if math.isnan(self.axial_slow):
+                    self.axial_slow = ax
+                self.axial_slow += min(1.0, self.dt / 3.0) * (ax - self.axial_slow)
         d2 = []
         for s in u.usable:
             prev = self._z_prev.get(s)
@@ -63,15 +88,7 @@ class NoiseModel:
             if s not in u.usable:
                 del self._z_prev[s]
         if d2:
-            a = min(1.0, self.dt / 0.2)
-            self.jitter += a * (max(d2) - self.jitter)
-
-    def rate_std(self, rate: float, bias_var: float) -> float:
-        """1-sigma of the gyro-derived pose rates (rad/s) at body rate ``rate`` (rad/s),
-        with ``bias_var`` the variance of the removed zero-rate offset."""
-        p = self.p
-        k_scale = float(p["gyro_scale_error"]) * math.sqrt(self.rate_hz * 1.0)
-        return math.sqrt((p["gyro_noise_dps"] * DEG) ** 2 + bias_var + (k_scale * rate) ** 2)
+            self.jitter += min(1.0, self.dt / 0.2) * (max(d2) - self.jitter)
 
     def acquisition_sigma(self, u: UpdateInput) -> float:
         """Per-axis 1-sigma (m/s^2) of one update's readings for the inverse:
@@ -80,78 +97,29 @@ class NoiseModel:
         vib = max(u.accel_var.values())
         return math.sqrt(float(self.p["accel_noise_mps2"]) ** 2 + vib + mag**2 + 2.0 * self.jitter)
 
-    def measurement_cov(
-        self,
-        u: UpdateInput,
-        rate: float,
-        pose: tuple[float, float],
-        alpha_var: float,
-        still_s: float,
-        geometry: tuple[Probe, Pipe, dict[int, np.ndarray]],
-    ) -> np.ndarray:
-        """R ((3k x 3k), (m/s^2)^2) of the stacked readings of the usable sensors.
+    #: the unexplained acceleration's floor: what no statistic shows (m/s^2, 1-sigma)
+    ACCEL_FLOOR = 0.003
 
-        Args:
-            rate: |body rate| (rad/s).
-            pose: the filter's (omega, alpha) (rad).
-            alpha_var: the filter's heading variance (rad^2).
-            still_s: how long the probe has been still (s).
-            geometry: probe, pipe and mounts (R_BS by sensor).
-        """
-        p = self.p
+    def accel_var(self, u: UpdateInput, rate: float) -> float:
+        """Per-axis stationary variance ((m/s^2)^2) of the unexplained body acceleration
+        that lasts (the filter's Gauss-Markov state): ``|f| - g`` and the axial
+        component (0.1 s), and the body rate (lever arm, hand motion)."""
+        axial = 0.0 if math.isnan(self.axial_slow) else self.axial_ema - self.axial_slow
+        motion = float(self.p["motion_noise_mps2_per_radps"]) * rate
+        return self.ACCEL_FLOOR**2 + self.mag_ema**2 + axial**2 + motion**2
+
+    def measurement_cov(self, u: UpdateInput) -> np.ndarray:
+        """R ((3k x 3k), (m/s^2)^2) of the stacked readings of the usable sensors:
+        ``diag(noise) + M (var I) M^T`` with var the vibration within the update and the
+        tremor (bin-to-bin jitter above the noise): fast, so white from one update to
+        the next, and common to both sensors."""
         usable = u.usable
-        r_var = np.empty(3 * len(usable))
-        base = float(p["accel_noise_mps2"]) ** 2
-        k_motion = float(p["motion_noise_mps2_per_radps"])
-        # |f| - g smoothed over 0.1 s: sustained accelerations (a push) inflate R,
-        # tremor does not (a per-update |f| - g would weight the updates by the
-        # sign of the tremor and bias the angle)
-        mag = abs(self.mag_ema)
-        for j, s in enumerate(usable):
-            n = max(u.n_accel[s], 1)
-            # noise of the mean + vibration within the update + unmodelled acceleration
-            # (|f| - g, recent bin-to-bin jitter: tremor) + rotation (lever arm, hand motion)
-            r_var[3 * j : 3 * j + 3] = base + u.accel_var[s] / n + mag**2 + 2.0 * self.jitter + (k_motion * rate) ** 2
-        # The accelerometers' residual offsets do not average away.  Where the
-        # heading is seen weakly (near 12:00 and 6:00) they would pull it onto
-        # their own optimum, so along the heading's measurement direction u the
-        # offsets count as one measurement per accel_bias_corr_s (a consider
-        # term): R = diag(r_var) + sigma_b^2 N u u^T.
-        r_mat = np.diag(r_var)
-        # u: how the readings change with the heading across its current spread
-        # (a secant, not the tangent: at 12:00 a long probe sees the heading
-        # only at second order, and the tangent is zero there)
-        dl = min(max(math.sqrt(max(alpha_var, 0.0)), 0.2 * DEG), 20.0 * DEG)
-        v = self._heading_secant(usable, pose[1], pose[0], dl, geometry)
-        if v is not None:
-            # while the probe stays put the offsets' projection does not change at
-            # all: the window grows with the time still
-            n_corr = (float(p["accel_bias_corr_s"]) + min(still_s, 60.0)) * self.rate_hz
-            r_mat += float(p["accel_bias_std_mps2"]) ** 2 * n_corr * np.outer(v, v)
-        return r_mat
-
-    def _heading_secant(self, usable, al: float, om: float, dl: float, geometry) -> np.ndarray | None:
-        """Unit direction in which the stacked readings change with the heading over
-        al +- dl (rad), or None where it is not defined.  Recomputed when the pose
-        moves by more than 0.05 deg or the half-width by more than 5 %: it is a
-        direction for the consider term, and moves slowly."""
-        c = self._secant
-        tol = 0.05 * DEG
-        if (
-            c is not None
-            and c[0] == usable
-            and abs(float(wrap_pi(al - c[1]))) < tol
-            and abs(float(wrap_pi(om - c[2]))) < tol
-            and abs(dl - c[3]) < 0.05 * c[3]
-        ):
-            return c[4]
-        probe, pipe, mounts = geometry
-        v = None
-        f3, _, ok = reading_and_jacobian(np.array([al - dl, al + dl]), om, probe, pipe, self.g)
-        if bool(np.all(ok)):
-            w = np.concatenate([(f3[1] - f3[0]) @ mounts[s] for s in usable])
-            nv = float(np.linalg.norm(w))
-            if nv > 1e-9:
-                v = w / nv
-        self._secant = (usable, al, om, dl, v)
-        return v
+        mm = self._mm.get(usable)
+        if mm is None:
+            m = np.concatenate([self.mounts[s].T for s in usable])  # z_s = R_BS^T a_B
+            mm = self._mm[usable] = m @ m.T
+        base = float(self.p["accel_noise_mps2"]) ** 2
+        vib = max((u.accel_var[s] / max(u.n_accel[s], 1) for s in u.usable), default=0.0)
+        # jitter: about the noise variance of one update at rest; tremor shows above it
+        tremor = max(0.0, self.jitter - base)
+        return base * np.eye(3 * len(usable)) + (vib + 2.0 * tremor) * mm

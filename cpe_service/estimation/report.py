@@ -72,14 +72,9 @@ class PoseReporter:
             pose = self.make(t_s, omega, alpha, cov, "lost", flags, on_pipe=False, radius_m=tracker.pipe.radius_m)
             self.last = pose
             return pose
-        # reported covariance: the filter's plus what the accelerometers' residual
-        # offsets leave.  The heading's variance already carries the offsets (the
-        # consider term, and the floor on P up to 1 deg); beyond, where gravity
-        # hardly sees the heading, what the filter knows of it comes from the
-        # gyroscope and the placement, not from the accelerometers.
-        floor = f.floor_cov(float(self.p["accel_bias_std_mps2"]), usable or self.sensor_ids)
+        # the reported covariance is the filter's: the accelerometer and gyro offsets are
+        # states of the model, so what they leave is already in it
         cov = f.P[:2, :2].copy()
-        cov[0, 0] += floor[0, 0]
         omega_std = math.sqrt(cov[0, 0])
         if no_accel_s > float(self.p["lost_after_s"]):
             flags.append("no_accel")

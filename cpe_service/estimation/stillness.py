@@ -1,20 +1,38 @@
-"""Stillness: is the probe held still, and what do its sensors read meanwhile.
+"""Stillness: is the probe held still, and what do its gyroscopes read meanwhile.
 
-A still period serves the still capture (the ``index`` event while still,
-or ``control``'s ``still_capture``: the average of the period solved with
-the inverse model) and the zero-rate offsets of the gyroscopes: while the
-probe is still the gyroscopes should read zero.
+A still period serves the still capture (the ``index`` event while still, or
+``control``'s ``still_capture``: the average of the period solved with the
+inverse model) and the gyroscopes' zero-rate offset: while the probe is still
+they should read zero.
 
-An update is still when the readings are close to gravity alone (``|f| - g``
-under 2 % of g, within-update variance under 0.01 (m/s^2)^2), the
-bias-corrected gyro rate is under 2 deg/s plus three sigma of the offset's
-uncertainty, and the first usable sensor's reading (smoothed over 0.1 s)
-stays within 0.03 m/s^2 of the period's mean.
+An update is *still* when the readings are close to gravity alone (``|f| - g``
+under 2 % of g, within-update variance under 0.01 (m/s^2)^2), the gyro rate
+with the estimated offset removed is under 2 deg/s plus three sigma of that
+offset, and every sensor's reading (smoothed over 0.1 s) stays within
+0.03 m/s^2 of the period's mean.  That alone does not prove the probe still:
+at 12:00 and 6:00 a turn about the normal leaves the accelerometers' readings
+unchanged, and a slow start of a move passes the rate test.  So the offset is
+never learnt update by update.  The still updates' body rates are collected
+into windows (from 0.3 s into the period, one window per ``window_s``, the
+last 0.1 s before the period ends left out: the move had begun), and a
+finished window becomes *one* measurement of the offset (:class:`StillWindow`)
+only if the raw gyro shows no trend over it (a turn slowing to its end, or
+starting: ``|slope| <= 4 sigma + 0.1 deg/s^2``) and no more spread than noise
+and tremor allow.  The filter then takes the window's mean as
+``u = b + v`` with ``var = spread / N_eff + allowance^2`` (the allowance for a
+slow rotation no test can see) and rejects it beyond three sigma of the
+offset it already knows (:meth:`.model.PoseFilter.zero_rate`).
+
+:class:`GyroDifference`: each gyroscope has its own offset; the filter
+estimates their mean ``b``, and their difference ``d = b0 - b1`` (body frame)
+is seen directly whenever both sensors are read (they turn together), so a
+sensor dropping out does not leave the other with the mean offset.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -45,39 +63,65 @@ class StillPeriod:
         return {s: self.sums[s] / self.counts[s] for s in self.sums}
 
 
-class GyroBiasAtRest:
-    """Zero-rate offset of each gyroscope (body frame, rad/s), learnt while still.
+@dataclass
+class StillWindow:
+    """One finished window of still updates.
 
-    A scalar Kalman filter per axis: the offset is a random walk
-    (``walk`` rad/s per sqrt(s)); each still update measures it with the
-    gyro noise of one update (``noise`` rad/s).
-
-    Args:
-        sensor_ids: the enabled sensors.
-        std0: 1-sigma of the offset before anything is learnt (rad/s).
+    Attributes:
+        t_from_s, t_to_s: its first and last update (s).
+        n: updates in it.
+        mean_rate: mean body rate the gyros measured (rad/s, offsets not removed).
+        var: the variance to give the mean as a measurement of the offset (rad^2/s^2 per axis).
+        rejected: why it cannot measure the offset (``trend``, ``spread``), None when it can.
     """
 
-    def __init__(self, sensor_ids: tuple[int, ...], std0: float, noise: float, walk: float = 0.002 * DEG) -> None:
-        self.bias = {s: np.zeros(3) for s in sensor_ids}
-        self.var = {s: std0**2 for s in sensor_ids}
+    t_from_s: float
+    t_to_s: float
+    n: int
+    mean_rate: np.ndarray
+    var: float
+    rejected: str | None
+
+
+class GyroDifference:
+    """The difference of the two gyroscopes' zero-rate offsets, body frame (rad/s).
+
+    A Kalman filter per axis: ``d`` is a random walk (``walk`` rad/s per
+    sqrt(s)); each update with both gyros measures it as ``w0 - w1`` with
+    the noise of both and their scale errors at the current rate.
+
+    Args:
+        std0: 1-sigma of the difference before anything is seen (rad/s).
+        noise: per-axis noise of one update's mean rate of one sensor (rad/s).
+        scale_error: scale and cross-axis error of each gyro (fraction).
+        corr_updates: updates over which the scale error stays correlated.
+    """
+
+    def __init__(self, std0: float, noise: float, scale_error: float, corr_updates: float, walk: float) -> None:
+        self.d = np.zeros(3)
+        self.var = std0**2
         self.noise = float(noise)
+        self.scale_error = float(scale_error)
+        self.corr = float(corr_updates)
         self.walk = float(walk)
 
-    def var_of_mean(self, sensors: tuple[int, ...]) -> float:
-        """Variance (rad^2/s^2) of the mean offset of ``sensors`` (one axis)."""
-        if not sensors:
-            return 0.0
-        return float(np.mean([self.var[s] for s in sensors])) / len(sensors)
-
-    def learn(self, w_raw: dict[int, np.ndarray], dt: float) -> None:
-        """One still update: the body-frame gyro readings w_raw (rad/s) measure the offsets."""
-        r = self.noise**2
-        for s, w in w_raw.items():
-            # prior: P = P + q dt ; gain K = P / (P + r) ; b = b + K (w - b) ; P = (1 - K) P
-            pv = self.var[s] + self.walk**2 * dt
+    def step(self, w_raw: dict[int, np.ndarray], dt: float) -> None:
+        """One update: the two sensors' body rates (rad/s, offsets not removed)."""
+        pv = self.var + self.walk**2 * dt
+        if 0 in w_raw and 1 in w_raw:
+            rate = float(np.linalg.norm(w_raw[0]))
+            r = 2.0 * self.noise**2 + self.corr * (2.0 * self.scale_error * rate) ** 2
             gain = pv / (pv + r)
-            self.bias[s] = self.bias[s] + gain * (w - self.bias[s])
-            self.var[s] = (1.0 - gain) * pv
+            self.d = self.d + gain * ((w_raw[0] - w_raw[1]) - self.d)
+            pv = (1.0 - gain) * pv
+        self.var = pv
+
+    def deviation(self, s: int, both_enabled: bool) -> np.ndarray:
+        """Sensor s's offset minus the mean offset: ``+d/2`` for s0, ``-d/2`` for s1
+        (zero when only one sensor is configured: its offset is the mean)."""
+        if not both_enabled:
+            return np.zeros(3)
+        return 0.5 * self.d if s == 0 else -0.5 * self.d
 
 
 class Stillness:
@@ -86,15 +130,27 @@ class Stillness:
     Args:
         dt: update period (s).
         g: gravity (m/s^2).
-        gyro_bias: the offsets learnt while still (updated here).
+        gyro_noise: per-axis noise of one update's mean body rate (rad/s).
+        allowance: a slow rotation no test can see, per window (rad/s).
+        window_s: length of a window (s).
     """
 
-    def __init__(self, dt: float, g: float, gyro_bias: GyroBiasAtRest) -> None:
+    LEAD_S = 0.3  # still this long before a window starts (the placement settles)
+    TAIL_S = 0.1  # left out at the end of a period (the move had begun)
+    CORR_UPDATES = 5.0  # tremor: neighbouring updates are correlated
+
+    def __init__(self, dt: float, g: float, gyro_noise: float, allowance: float, window_s: float = 1.0) -> None:
         self.dt = float(dt)
         self.g = float(g)
+        self.gyro_noise = float(gyro_noise)
+        self.allowance = float(allowance)
+        self.window_s = float(window_s)
         self.period = StillPeriod()
-        self.gyro_bias = gyro_bias
         self._ema: dict[int, np.ndarray] = {}
+        self._win_t: list[float] = []
+        self._win_u: list[np.ndarray] = []
+        self.windows_accepted = 0
+        self.windows_rejected = 0
 
     @property
     def time_s(self) -> float:
@@ -105,29 +161,35 @@ class Stillness:
         """Still for at least 0.2 s."""
         return self.period.time_s >= 0.2
 
-    def step(self, u: UpdateInput, bias_var_now: float) -> bool:
-        """Update the still period from one update; True while still.
+    def step(self, u: UpdateInput, rate_tol: float, u_common: np.ndarray | None) -> list[StillWindow]:
+        """Update the still period from one update; the windows it finished.
 
         Args:
-            bias_var_now: variance of the removed offset (rad^2/s^2), widening the rate test.
+            rate_tol: the largest rate (rad/s, offset removed) a still probe may show.
+            u_common: this update's body rate with the offsets' differences removed
+                (rad/s, the common offset not removed), None without a gyro.
         """
         a = min(1.0, self.dt / 0.1)
         for s in u.usable:
             prev = self._ema.get(s)
             self._ema[s] = u.readings[s].copy() if prev is None else prev + a * (u.readings[s] - prev)
-        rate = u.rate
-        rate_tol = 2.0 * DEG + 3.0 * math.sqrt(bias_var_now)  # the offset may not be known yet
-        still = bool(u.usable) and u.mag_err < 0.02 * self.g and u.vib < 0.01 and rate < rate_tol
+        still = bool(u.usable) and u.mag_err < 0.02 * self.g and u.vib < 0.01 and u.rate < rate_tol
         st = self.period
         if still and st.n:
-            # the reading must also stay put (slow rotations pass the rate test)
-            s0 = u.usable[0]
-            if s0 in st.sums and float(np.linalg.norm(self._ema[s0] - st.sums[s0] / st.counts[s0])) > 0.03:
-                still = False
+            # every reading must also stay put (slow rotations pass the rate test)
+            for s in u.usable:
+                if s in st.sums and float(np.linalg.norm(self._ema[s] - st.sums[s] / st.counts[s])) > 0.03:
+                    still = False
+                    break
+        out: list[StillWindow] = []
         if not still:
             if st.n:
                 st.reset(u.t_s)
-            return False
+                # the move began before it showed: leave the last TAIL_S out
+                keep = max(0, len(self._win_t) - int(round(self.TAIL_S / self.dt)))
+                del self._win_t[keep:], self._win_u[keep:]
+                out.extend(self._finish(min_s=0.5 * self.window_s))
+            return out
         if st.n == 0:
             st.start_t_s = u.t_s
         st.n += 1
@@ -135,6 +197,46 @@ class Stillness:
         for s in u.usable:
             st.sums[s] = st.sums.get(s, 0.0) + u.readings[s]
             st.counts[s] = st.counts.get(s, 0) + 1
-        if u.w_raw and st.time_s >= 0.3:
-            self.gyro_bias.learn(u.w_raw, self.dt)
-        return True
+        if u_common is not None and st.time_s >= self.LEAD_S:
+            self._win_t.append(u.t_s)
+            self._win_u.append(u_common)
+            tail = int(round(self.TAIL_S / self.dt))
+            if len(self._win_t) * self.dt >= self.window_s + self.TAIL_S:
+                # a full window, its last TAIL_S kept for the next one (the period may end there)
+                t_keep, u_keep = self._win_t[-tail:], self._win_u[-tail:]
+                del self._win_t[-tail:], self._win_u[-tail:]
+                out.extend(self._finish(min_s=0.0))
+                self._win_t, self._win_u = t_keep, u_keep
+        elif u_common is None:
+            self._win_t, self._win_u = [], []
+        return out
+
+    def _finish(self, min_s: float) -> list[StillWindow]:
+        """The collected window as a :class:`StillWindow` (none when shorter than ``min_s``)."""
+        t = np.asarray(self._win_t)
+        w = np.asarray(self._win_u)
+        self._win_t, self._win_u = [], []
+        n = t.size
+        if n < 3 or n * self.dt < min_s:
+            return []
+        mean = w.mean(axis=0)
+        # least-squares line per axis: the raw gyro's trend over the window
+        tc = t - t.mean()
+        stt = float(tc @ tc)
+        slope = (tc @ (w - mean)) / stt
+        resid = w - mean - np.outer(tc, slope)
+        spread = float(np.max(np.sum(resid**2, axis=0) / (n - 2)))  # per-axis residual variance, worst axis
+        noise_var = max(spread, self.gyro_noise**2)
+        slope_sigma = math.sqrt(noise_var * self.CORR_UPDATES / stt)
+        rejected = None
+        if float(np.max(np.abs(slope))) > 4.0 * slope_sigma + 0.1 * DEG:
+            rejected = "trend"
+        elif spread > (1.0 * DEG) ** 2:
+            rejected = "spread"
+        n_eff = max(1.0, n / self.CORR_UPDATES)
+        var = noise_var / n_eff + self.allowance**2
+        if rejected is None:
+            self.windows_accepted += 1
+        else:
+            self.windows_rejected += 1
+        return [StillWindow(float(t[0]), float(t[-1]), n, mean, var, rejected)]

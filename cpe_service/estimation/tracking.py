@@ -38,15 +38,18 @@ from ..errors import EstimationError, GeometryError
 from ..records import make_event
 from .acquisition import Acquirer, OrientationCarrier, rotation_angle
 from .incline import InclineEstimator
-from .model import PoseFilter
+from .model import OFFSETS, ModelNoise, PoseFilter
 from .noise import NoiseModel
-from .stillness import GyroBiasAtRest, Stillness
+from .stillness import StillWindow
 from .ukf import wrap_pi
 from .update import UpdateInput
 
 log = logging.getLogger(__name__)
 
 DEG = math.pi / 180.0
+#: how long (s) the linearization error of one update persists (the filter's
+#: errors change on that time scale): see :meth:`.model.PoseFilter.interaction_cov`
+NONLINEAR_S = 0.5
 
 
 class TrackState(str, enum.Enum):
@@ -132,9 +135,8 @@ class Tracker:
         g: gravity (m/s^2).
         heading_hint_rad: the nominal heading (first placement).
         lever_m: the accelerometers' position from M, body frame (m).
-        parts: the monitors and models it reads: ``noise`` (:class:`NoiseModel`),
-            ``stillness`` (:class:`Stillness`), ``gyro_bias`` (:class:`GyroBiasAtRest`),
-            ``incline`` (:class:`InclineEstimator`).
+        noise: the measurement noise model.
+        incline: the online incline check (fed on the pipe).
         stats: the estimator's counters (updated here).
     """
 
@@ -148,7 +150,8 @@ class Tracker:
         g: float,
         heading_hint_rad: float,
         lever_m: np.ndarray,
-        parts: dict[str, Any],
+        noise: NoiseModel,
+        incline: InclineEstimator,
         stats: dict[str, Any],
     ) -> None:
         self.p = params
@@ -158,10 +161,8 @@ class Tracker:
         self.g = float(g)
         self.heading_hint = float(heading_hint_rad)
         self.lever_m = lever_m
-        self.noise: NoiseModel = parts["noise"]
-        self.stillness: Stillness = parts["stillness"]
-        self.gyro_bias: GyroBiasAtRest = parts["gyro_bias"]
-        self.incline: InclineEstimator = parts["incline"]
+        self.noise = noise
+        self.incline = incline
         self.stats = stats
         self.machine = StateMachine()
         self.placed_once = False
@@ -172,17 +173,42 @@ class Tracker:
         self.settle: deque = deque(maxlen=max(1, int(round(params["settle_s"] * params["rate_hz"]))))
         self.gated_s = 0.0
         self.off_angle = 0.0
+        self.last_off_rate = 0.0  # rad/s, the last update's rotation the pipe model cannot make
+        self.last_nis: tuple[float, int] | None = None  # the last accelerometer update's (NIS, dof)
         self._wd_prev: float | None = None  # previous omega_dot, rad/s
         self._wdd = 0.0  # omega_ddot smoothed over 30 ms, rad/s^2
+        p = params
+        self.model_noise = ModelNoise(
+            gyro_noise=p["gyro_noise_dps"] * DEG,
+            gyro_scale_error=p["gyro_scale_error"],
+            scale_corr_updates=p["rate_hz"] * 1.0,
+            gyro_bias_walk=p["gyro_bias_walk_dps_per_rt_s"] * DEG,
+            gyro_tco=p["gyro_tco_dps_per_k"] * DEG,
+            offset_std=p["accel_bias_std_mps2"],
+            offset_tau_s=p["accel_bias_tau_s"],
+            accel_tco=p["accel_tco_mg_per_k"] * 1e-3 * g,
+            accel_scale_error=p["accel_scale_error"],
+        )
+        self.filter: PoseFilter | None = None
         self.build(probe, pipe)
 
     # ------------------------------------------------------------------ set-up
 
     def build(self, probe: Probe, pipe: Pipe) -> None:
-        """(Re)build the filter and the acquirer for a probe on a pipe."""
+        """(Re)build the filter and the acquirer for a probe on a pipe; the sensors'
+        offsets (and what is known of them) carry over to the new filter."""
         self.probe = probe
         self.pipe = pipe
-        self.filter = PoseFilter(probe, pipe, self.mounts, self.g, gate_sigma=float(self.p["gate_sigma"]))
+        old = self.filter
+        self.filter = PoseFilter(
+            probe, pipe, self.mounts, self.model_noise, self.g, gate_sigma=float(self.p["gate_sigma"]),
+            gyro_bias_std=float(self.p["gyro_bias_std_dps"]) * DEG,
+            nonlinear_updates=NONLINEAR_S * float(self.p["rate_hz"]),
+        )
+        if old is not None:
+            self.filter.offset_var = old.offset_var
+            self.filter.x[4:] = old.x[4:]
+            self.filter.P[4:, 4:] = old.P[4:, 4:]
         self.acquirer = Acquirer(
             probe, pipe, self.mounts, self.g, self.heading_hint, bias_std=float(self.p["accel_bias_std_mps2"]),
             hint_std_rad=float(self.p["heading_hint_std_deg"]) * DEG,
@@ -203,10 +229,8 @@ class Tracker:
         self.heading_hint = float(rad)
         self.acquirer.heading_hint = self.heading_hint
         if self.on_pipe and self.pipe.incline_rad == 0.0:
-            x = self.filter.x
-            if abs(float(wrap_pi(x[1] - self.heading_hint))) > math.pi / 2:
-                p = self.filter.P.copy()
-                self.filter.initialize((-x[0]) % (2 * math.pi), float(wrap_pi(x[1] + math.pi)), p[:2, :2])
+            if abs(float(wrap_pi(self.filter.x[1] - self.heading_hint))) > math.pi / 2:
+                self.filter.mirror()
 
     def set_pipe(self, pipe: Pipe) -> None:
         """A new pipe (OD): rebuild, and re-acquire with the orientation carried from the old one."""
@@ -225,6 +249,10 @@ class Tracker:
             return self.carrier.r_pb
         return None
 
+    def gyro_bias_std(self) -> float:
+        """1-sigma (rad/s) of the gyro offset along its least known axis."""
+        return math.sqrt(max(self.filter.gyro_bias_var(), 0.0))
+
     # ------------------------------------------------------------------ events from the device
 
     def contact_switch(self, value: int, t_s: float) -> dict[str, Any] | None:
@@ -238,21 +266,41 @@ class Tracker:
         return None
 
     def data_gap(self, gap_s: float) -> None:
-        """Nothing came in for ``gap_s``: past ``reacquire_after_s`` the probe may have turned."""
+        """Nothing came in for ``gap_s``: past ``reacquire_after_s`` the probe may have
+        turned, by up to 10 deg/s of the gap (at least 1 deg) as far as anyone knows."""
         if gap_s > float(self.p["reacquire_after_s"]) and self.on_pipe:
-            self.carrier = self.carrier_from_filter(min_std_rad=1.0 * DEG)
+            self.carrier = self.carrier_from_filter(min_std_rad=max(1.0, 10.0 * gap_s) * DEG)
             self.machine.fire(Trigger.DATA_GAP)
+
+    def still_windows(self, windows: list[StillWindow]) -> None:
+        """Finished still windows: each accepted one measures the gyro offset, unless it
+        lies beyond three sigma of the offset already known (a slow rotation)."""
+        for w in windows:
+            if w.rejected is not None:
+                self.stats["still_windows_rejected"] += 1
+                continue
+            res = self.filter.zero_rate(w.mean_rate, w.var, gate_sigma=3.0)
+            self.stats["still_windows_used" if res.accepted else "still_windows_rejected"] += 1
 
     # ------------------------------------------------------------------ one update
 
-    def step(self, u: UpdateInput, events: list[dict[str, Any]], flags: list[str]) -> None:
-        """One update: re-acquire, search for a placement, or run the filter."""
+    def step(self, u: UpdateInput, events: list[dict[str, Any]], flags: list[str], dtemp_k: float = 0.0) -> None:
+        """One update: re-acquire, search for a placement, or run the filter.
+
+        Args:
+            dtemp_k: the sensors' temperature change since the previous update (K).
+        """
         if self.state is TrackState.REACQUIRING:
             if self._try_acquire(u, events, carried=None if self.carrier is None else self.carrier.r_pb):
                 self.machine.fire(Trigger.REACQUIRED)
             else:
                 self.machine.fire(Trigger.REACQUIRE_FAILED)
         if not self.on_pipe:
+            # off the pipe the pose is the carrier's; the sensors' offsets keep evolving
+            try:
+                self.filter.predict(u.dt, u.gyro_common, dtemp_k, self._gravity_turn(u), self.noise.accel_var(u, 0.0))
+            except GeometryError:
+                pass  # the filter's pose is not used off the pipe; it restarts at the placement
             w_body = u.w_body
             if self.carrier is not None and w_body is not None:
                 self.carrier.rotate(w_body, self.dt)
@@ -267,7 +315,7 @@ class Tracker:
                 if self._try_acquire(u, events, carried=carried):
                     self.machine.fire(Trigger.PLACED)
         else:
-            self._track(u, events, flags)
+            self._track(u, events, flags, dtemp_k)
 
     def mark(self, in_doubt: bool) -> None:
         """The pose of this update is in doubt (degraded) or not."""
@@ -288,12 +336,18 @@ class Tracker:
         return len(self.settle) >= full
 
     def _try_acquire(self, u: UpdateInput, events, carried) -> bool:
+        """A pose from the inverse model (the side of the pipe by the hint or the carried
+        orientation), then the filter started there: a prior on the heading from the
+        carried orientation (or the hint) and a weak one on the clock angle, corrected
+        by the readings the inverse used, so that the pose's covariance and its
+        correlation with the accelerometer offsets come from the model."""
         usable = u.usable
         if not usable:
             return False
+        f = self.filter
         on_pipe = self.on_pipe
         elapsed = self.carrier.elapsed_s if self.carrier is not None else 0.0
-        carried_std = self.carried_std(u.bias_var)
+        carried_std = self.carried_std()
         readings = dict(u.readings)
         # the reading's error now: noise, vibration, |f| - g, jitter
         sigma = self.noise.acquisition_sigma(u)
@@ -306,8 +360,14 @@ class Tracker:
             spread = max(float(v.var(axis=0).mean()) for v in stack.values())
             n_eff = max(1.0, len(window) / 5.0)
             sigma = math.sqrt((float(self.p["accel_noise_mps2"]) ** 2 + spread) / n_eff)
+        # the inverse sees the readings without the offsets the filter has learnt; what it
+        # does not know of them counts in "fits as well" (near 12:00 and 6:00 a family of
+        # poses reads alike, and the one nearest the carried orientation must be in it)
+        corrected = {s: readings[s] - f.x[OFFSETS[s]] for s in usable}
+        offset_std = math.sqrt(max(float(np.mean(np.diag(f.P)[7:])), 0.0))
+        fit_sigma = math.hypot(sigma, offset_std) if carried is not None else sigma
         try:
-            omega, alpha, cov, _ = self.acquirer.acquire(readings, sigma, carried, carried_std)
+            omega, alpha, _, _ = self.acquirer.acquire(corrected, fit_sigma, carried, carried_std)
         except (EstimationError, GeometryError) as exc:
             log.debug("acquisition failed at t=%.3f s: %s", u.t_s, exc)
             return False
@@ -320,13 +380,17 @@ class Tracker:
             if mismatch > max(8.0 * DEG, 3.0 * (1.0 + 0.5 * elapsed) * DEG):
                 self.stats["placements_refused"] += 1
                 return False
-        init_std = float(self.p["acquire_std_deg"]) * DEG
-        p0 = cov + np.eye(2) * init_std**2
-        # the sigma points must stay on one side of the ambiguities (at 12:00 the
-        # heading's mirror reads the same): at most 20 deg of spread
-        cap = (20.0 * DEG) ** 2
-        sc = np.sqrt(np.minimum(1.0, cap / np.diag(p0)))
-        self.filter.initialize(omega, alpha, p0 * np.outer(sc, sc), rate_std=0.3)
+        # the prior: the heading as carried (or the hint), at most 20 deg (the sigma
+        # points must stay on one side of the ambiguities: at 12:00 the heading's
+        # mirror reads the same); the clock angle weakly
+        a_std = min(carried_std if carried is not None else float(self.p["heading_hint_std_deg"]) * DEG, 20.0 * DEG)
+        f.initialize_pose(omega, alpha, np.diag([(2.0 * DEG) ** 2, a_std**2]), rate_std=0.3)
+        z = np.concatenate([readings[s] for s in usable])
+        try:
+            f.update(z, usable, np.full(z.size, sigma**2), force=True)
+        except (GeometryError, np.linalg.LinAlgError) as exc:
+            log.debug("acquisition update failed at t=%.3f s: %s", u.t_s, exc)
+            return False
         self.carrier = None
         self.gated_s = 0.0
         self.off_angle = 0.0
@@ -343,24 +407,31 @@ class Tracker:
 
     def carrier_from_filter(self, min_std_rad: float = 0.0) -> OrientationCarrier:
         """The gyroscope carries the filter's pose from here, with the filter's
-        variance of the two angles (the clock angle's with the offsets' floor),
-        at least ``min_std_rad`` (a filter that diverged, a gap without data)."""
+        variance of the two angles, at least ``min_std_rad`` (a filter that
+        diverged, a gap without data)."""
         f = self.filter
-        floor = f.floor_cov(float(self.p["accel_bias_std_mps2"]), self.sensor_ids)
-        var = max(float(f.P[0, 0] + floor[0, 0] + f.P[1, 1]), min_std_rad**2)
+        var = max(float(f.P[0, 0] + f.P[1, 1]), min_std_rad**2)
         return OrientationCarrier(body_rotation(f.x[1], f.x[0], self.probe, self.pipe), min(var, (20.0 * DEG) ** 2))
 
-    def carried_std(self, bias_var: float) -> float:
+    def carried_std(self) -> float:
         """1-sigma (rad) of the orientation the gyroscope carried (see
         :meth:`OrientationCarrier.std_rad`): the filter's at the start, the
-        residual zero-rate offset over the time carried, the gyro noise and its
-        scale and cross-axis error of the angle turned.  ``bias_var``: variance
-        of the removed zero-rate offset (rad^2/s^2)."""
+        gyro offset's uncertainty over the time carried, the gyro noise and its
+        scale and cross-axis error of the angle turned."""
         c = self.carrier
         if c is None:
             return 1.0 * DEG
         noise_var = (float(self.p["gyro_noise_dps"]) * DEG) ** 2 * self.dt  # rad^2 per s
-        return c.std_rad(math.sqrt(bias_var), noise_var, float(self.p["gyro_scale_error"]))
+        return c.std_rad(self.gyro_bias_std(), noise_var, float(self.p["gyro_scale_error"]))
+
+    @staticmethod
+    def _gravity_turn(u: UpdateInput) -> float:
+        """The angle (rad) by which gravity turned in the body (and sensor) frame over the
+        update: the body rate across the reading, ``|w x f| / |f| dt``."""
+        if u.w_body is None or u.f_body is None:
+            return 0.0
+        fn = float(np.linalg.norm(u.f_body))
+        return float(np.linalg.norm(np.cross(u.w_body, u.f_body))) / max(fn, 1e-9) * u.dt
 
     def lift(self, t_s: float, reason: str) -> dict[str, Any]:
         """Off the pipe: the gyroscope carries the orientation from here; the ``lifted`` event."""
@@ -372,25 +443,34 @@ class Tracker:
 
     # ------------------------------------------------------------------ on the pipe
 
-    def _track(self, u: UpdateInput, events: list[dict[str, Any]], flags: list[str]) -> None:
+    def _track(self, u: UpdateInput, events: list[dict[str, Any]], flags: list[str], dtemp_k: float) -> None:
         """Predict with the gyroscope, check the rotation against the pipe model,
         correct with the accelerometers; gate, and detect a divergence."""
         f = self.filter
         p = self.p
         dt = u.dt
-        w_body = u.w_body
-        rate = 0.0 if w_body is None else u.rate
-        rate_std = self.noise.rate_std(rate, u.bias_var)
+        self.last_nis = None
+        rate_now = 0.0 if u.w_body is None else u.rate
         try:
-            off = f.predict(dt, w_body, rate_std)
+            off = f.predict(dt, u.gyro_common, dtemp_k, self._gravity_turn(u), self.noise.accel_var(u, rate_now))
         except GeometryError:
             self.machine.fire(Trigger.FILTER_ERROR)
             return
+        self.last_off_rate = off
         # off-model rotation (lift, tilt): leaky integral of the rate the pipe model cannot make
         self.off_angle = self.off_angle * math.exp(-dt / 0.5) + off * dt
         if self.contact != 1 and self.off_angle > float(p["off_model_deg"]) * DEG:
             events.append(self.lift(u.t_s, "off_model"))
             return
+        w_body = None if u.gyro_common is None else u.gyro_common - f.x[4:7]
+        rate = 0.0 if w_body is None else float(np.linalg.norm(w_body))
+        if w_body is not None:
+            # the body cannot turn about the axis the pipe model leaves out: what the gyros
+            # read about it is their offset (scale errors at this rate allowed for)
+            var = (float(p["gyro_noise_dps"]) * DEG) ** 2 + self.model_noise.scale_corr_updates * (
+                float(p["gyro_scale_error"]) * rate
+            ) ** 2
+            f.model_rate(u.gyro_common, var, gate_sigma=3.0)
         usable = u.usable
         if w_body is not None and usable:
             g_mat, _ = f.rate_map.matrix(float(f.x[1]))
@@ -407,35 +487,15 @@ class Tracker:
         self._wd_prev = wd if w_body is not None else None
         a_b = f.rate_map.turning_accel(float(f.x[1]), wd, self._wdd, self.lever_m)
         z = np.concatenate([u.readings[s] - a_b @ self.mounts[s] for s in usable])
-        r_mat = self.noise.measurement_cov(
-            u, rate, (float(f.x[0]), float(f.x[1])), float(f.P[1, 1]), self.stillness.time_s,
-            (self.probe, self.pipe, self.mounts),
-        )
+        r_mat = self.noise.measurement_cov(u)
         self.stats["updates"] += 1
         try:
             res = f.update(z, usable, r_mat)
         except (GeometryError, np.linalg.LinAlgError):
             self.machine.fire(Trigger.FILTER_ERROR)
             return
-        if res.accepted and float(f.floor_cov(float(p["accel_bias_std_mps2"]), usable)[1, 1]) > (
-            float(p["consider_heading_deg"]) * DEG
-        ) ** 2:
-            # gravity hardly sees the heading here (near 12:00 and 6:00): the
-            # accelerometers do not correct it, the gyroscope carries it
-            f.consider_heading()
-            flags.append("heading_from_gyro")
+        self.last_nis = (res.nis, res.dof)
         if res.accepted:
-            # The filter does not model the accelerometers' constant offsets, so
-            # its heading variance would shrink far below the error they leave
-            # and later corrections would crawl; keep it at least at the offset
-            # floor (up to 1 deg: beyond, the heading is too weakly seen to be
-            # pulled by the accelerometers at all).
-            floor_a = min(float(f.floor_cov(float(p["accel_bias_std_mps2"]), usable)[1, 1]), DEG**2)
-            pa = float(f.ukf.P[1, 1])
-            if 0 < pa < floor_a:
-                sc = np.ones(f.ukf.P.shape[0])
-                sc[1] = math.sqrt(floor_a / pa)
-                f.ukf.P = f.ukf.P * np.outer(sc, sc)
             self.stats["accepted"] += 1
             self.gated_s = 0.0
         else:
@@ -443,8 +503,9 @@ class Tracker:
             self.gated_s += dt
             flags.append("gated")
             if self.gated_s > float(p["reacquire_after_s"]) and u.quasi_static and rate < 5 * DEG:
-                # diverged: the readings are still and steady yet disagree with the filter
-                # (whose variance is then no measure of its error)
-                self.carrier = self.carrier_from_filter(min_std_rad=1.0 * DEG)
+                # diverged: the readings are still and steady yet disagree with the filter,
+                # whose variance is then no measure of its error: its heading is carried
+                # with 10 deg at least (where gravity sees the heading the readings decide)
+                self.carrier = self.carrier_from_filter(min_std_rad=10.0 * DEG)
                 self.machine.fire(Trigger.DIVERGED)
                 flags.append("reacquired")

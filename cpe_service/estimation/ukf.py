@@ -1,9 +1,10 @@
-"""Circular UKF helpers for the pose filter (:mod:`.model`): angles wrap.
+"""Circular helpers for a UKF on the pose filter's state (:mod:`.model`): angles wrap.
 
 The state's first two entries are angles (omega in [0, 2 pi), alpha in
 (-pi, pi]); residuals, means and ``state_add`` wrap them, so crossing
-0/360 deg never counts a turn.  Also the chi-square quantile of the
-innovation gate.
+0/360 deg never counts a turn (the tests' reference UKF, filterpy's own,
+takes them as ``residual_x``, ``x_mean_fn`` and ``state_add``).  Also the
+chi-square quantile of the gates.
 """
 
 from __future__ import annotations
@@ -41,11 +42,6 @@ def state_add(x: np.ndarray, dx: np.ndarray) -> np.ndarray:
     return y
 
 
-def _sigma_subtract(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    # filterpy builds sigma points as subtract(x, -U[k]) and subtract(x, U[k]).
-    return state_add(x, -np.asarray(y))
-
-
 def state_mean(sigmas: np.ndarray, wm: np.ndarray) -> np.ndarray:
     """Weighted mean of sigma points: circular for the angles, linear for rates."""
     x = wm @ sigmas
@@ -53,25 +49,6 @@ def state_mean(sigmas: np.ndarray, wm: np.ndarray) -> np.ndarray:
         x[i] = math.atan2(float(wm @ np.sin(sigmas[:, i])), float(wm @ np.cos(sigmas[:, i])))
     x[0] = x[0] % TWO_PI
     return x
-
-
-def residual_rows(sigmas: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """Row-wise :func:`residual_x`: sigmas (N, 6) minus x (6,), angles wrapped."""
-    d = sigmas - x
-    d[:, :2] = wrap_pi(d[:, :2])
-    return d
-
-
-def circular_ut(sigmas, wm, wc, noise_cov=None, mean_fn=None, residual_fn=None):
-    """filterpy's ``unscented_transform`` for this state, without its loop over sigma points:
-    x = state_mean(sigmas), P = sum_i Wc_i r_i r_i^T + Q with r_i the wrapped residuals."""
-    x = state_mean(sigmas, wm)
-    r = residual_rows(sigmas, x)
-    # P = R^T diag(Wc) R + Q
-    cov = (r.T * wc) @ r
-    if noise_cov is not None:
-        cov = cov + noise_cov
-    return x, cov
 
 
 def chi2_quantile(dof: int, z_sigma: float) -> float:

@@ -31,6 +31,8 @@ class UpdateInput:
         gyro_sensors: sensors whose gyro is healthy and has samples.
         w_raw: mean gyro per gyro sensor, body frame, offsets not removed (rad/s).
         w_body: mean body rate of the gyro sensors, offsets removed (rad/s), None without a gyro.
+        gyro_common: the same with only each sensor's difference from the common offset
+            removed: what the filter's prediction takes (rad/s), None without a gyro.
         bias_var: per-axis variance of the offset removed from w_body (rad^2/s^2; 0 without a gyro).
         f_body: mean specific force of the usable sensors, body frame (m/s^2), None without one.
         mag_err: ``| |f_body| - g |`` (m/s^2; inf without a reading).
@@ -50,6 +52,7 @@ class UpdateInput:
     gyro_sensors: tuple[int, ...]
     w_raw: dict[int, np.ndarray]
     w_body: np.ndarray | None
+    gyro_common: np.ndarray | None
     bias_var: float
     f_body: np.ndarray | None
     mag_err: float
@@ -79,8 +82,9 @@ def gather(
     usable: tuple[int, ...],
     gyro_sensors: tuple[int, ...],
     mounts: dict[int, np.ndarray],
-    gyro_bias: dict[int, np.ndarray],
-    gyro_bias_var: float,
+    bias: np.ndarray,
+    deviation: dict[int, np.ndarray],
+    bias_var: float,
     g: float,
 ) -> UpdateInput:
     """The :class:`UpdateInput` of bin ``k``.
@@ -89,13 +93,15 @@ def gather(
         sensor_ids: the enabled sensors.
         usable, gyro_sensors: the healthy sensors with accelerometer / gyro samples.
         mounts: R_BS per sensor.
-        gyro_bias: the zero-rate offset to remove per sensor, body frame (rad/s).
-        gyro_bias_var: per-axis variance of the removed offset's mean (rad^2/s^2).
+        bias: the gyros' common zero-rate offset, body frame (rad/s).
+        deviation: each gyro's offset minus the common one, body frame (rad/s).
+        bias_var: the largest variance of the common offset (rad^2/s^2).
         g: gravity (m/s^2).
     """
     readings = {s: b.accel[k, s] for s in usable}
     w_raw = {s: mounts[s] @ b.gyro[k, s] for s in gyro_sensors}  # body frame, with offsets
-    w_body = np.mean([w_raw[s] - gyro_bias[s] for s in gyro_sensors], axis=0) if gyro_sensors else None
+    common = np.mean([w_raw[s] - deviation[s] for s in gyro_sensors], axis=0) if gyro_sensors else None
+    w_body = None if common is None else common - bias
     f_body = np.mean([mounts[s] @ readings[s] for s in usable], axis=0) if usable else None
     mag_err = abs(float(np.linalg.norm(f_body)) - g) if usable else math.inf
     accel_var = {s: float(b.accel_var[k, s]) for s in usable}
@@ -111,7 +117,8 @@ def gather(
         gyro_sensors=gyro_sensors,
         w_raw=w_raw,
         w_body=w_body,
-        bias_var=gyro_bias_var,
+        gyro_common=common,
+        bias_var=bias_var,
         f_body=f_body,
         mag_err=mag_err,
         vib=vib,

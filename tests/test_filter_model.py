@@ -1,0 +1,226 @@
+"""The pose filter's analytic parts against plain references.
+
+:class:`PoseFilter` runs the unscented transform over the two angles only and
+the exact linear-Gaussian terms of every other state (rates, gyro offset,
+accelerometer offsets).  It must give what filterpy's stock UKF gives on the
+whole augmented state (13 states, its own loops over sigma points), with the
+same spread of sigma points (``n + kappa = 3``: kappa = -10 for 13 states) and
+the sigma points drawn from the prior before the update.  The prediction is
+linear (``F`` fixed by the mean heading), so the UKF's prediction is exact and
+must agree with ``F P F^T + Q``; the linear pseudo-measurements must agree
+with filterpy's Kalman ``update``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+from filterpy.kalman import update as kf_update
+
+from cpe_service.contact.geometry import Pipe, Probe, reading_and_jacobian
+from cpe_service.contact.mounts import PRESETS
+from cpe_service.estimation.model import (
+    DIM_X,
+    GYRO_BIAS,
+    OFFSETS,
+    SIGMA_KAPPA,
+    ModelNoise,
+    PoseFilter,
+)
+from cpe_service.estimation.model import ACCEL
+from cpe_service.estimation.ukf import residual_x, state_add, state_mean
+
+DEG = math.pi / 180.0
+PROBE, PIPE = Probe.from_mm(60, 80), Pipe.from_mm(507)
+MOUNTS = {0: PRESETS["identity"], 1: PRESETS["galperin-45-45"]}
+NOISE = ModelNoise(
+    gyro_noise=0.1 * DEG, gyro_scale_error=0.003, scale_corr_updates=100.0, gyro_bias_walk=0.002 * DEG,
+    gyro_tco=0.05 * DEG, offset_std=0.03, offset_tau_s=600.0, accel_tco=0.0098, angular_accel=0.5,
+)
+
+
+def _random_filter(rng, estimate_offsets=True, sigma="grid") -> PoseFilter:
+    f = PoseFilter(PROBE, PIPE, MOUNTS, NOISE, estimate_offsets=estimate_offsets, sigma=sigma)
+    omega = rng.choice([0.002, 2 * math.pi - 0.002, rng.uniform(0, 2 * math.pi)])
+    alpha = rng.choice([math.pi - 0.002, -math.pi + 0.002, rng.uniform(-math.pi, math.pi)])
+    f.x = np.concatenate([[omega, alpha], rng.normal(0, 0.2, 2), rng.normal(0, 0.01, 3), rng.normal(0, 0.03, 6),
+                          rng.normal(0, 0.05, 3)])
+    f.accel_var = 0.05**2
+    # a random SPD covariance with the scales of the states (angles of a few degrees)
+    scale = np.concatenate([[0.05, 0.08], [0.1, 0.1], [0.01] * 3, [0.03] * 6, [0.05] * 3])
+    a = rng.normal(size=(DIM_X, DIM_X))
+    corr = a @ a.T + DIM_X * np.eye(DIM_X)
+    d = np.sqrt(np.diag(corr))
+    f.P = (corr / np.outer(d, d)) * np.outer(scale, scale)
+    return f
+
+
+class AugmentedGridPoints:
+    """A plain sigma-point set over the whole augmented state (for filterpy's UKF):
+    the 3 x 3 Gauss-Hermite grid along the first two columns of the Cholesky factor
+    of P (the angles, with every state's regression on them), and +- sqrt(3)
+    along each other column (the angles at their mean), the centre weight making
+    the weights sum to 1."""
+
+    def __init__(self, n: int):
+        self.n = n
+        r3 = math.sqrt(3.0)
+        nodes, w1 = np.array([0.0, r3, -r3]), np.array([2 / 3, 1 / 6, 1 / 6])
+        self._grid = [(a, b, wa * wb) for a, wa in zip(nodes, w1) for b, wb in zip(nodes, w1)]
+        m = len(self._grid) + 2 * (n - 2)
+        self.Wm = np.array([w for *_, w in self._grid] + [1 / 6] * (2 * (n - 2)))
+        self.Wm[0] -= (n - 2) / 3.0
+        self.Wc = self.Wm.copy()
+        assert abs(self.Wm.sum() - 1.0) < 1e-12 and self.Wm.size == m
+
+    def num_sigmas(self) -> int:
+        return self.Wm.size
+
+    def sigma_points(self, x, P):
+        lo = np.linalg.cholesky(P)
+        r3 = math.sqrt(3.0)
+        pts = [x + a * lo[:, 0] + b * lo[:, 1] for a, b, _ in self._grid]
+        for k in range(2, self.n):
+            pts += [x + r3 * lo[:, k], x - r3 * lo[:, k]]
+        return np.array(pts)
+
+
+def _augmented_ukf(fx, hx, sigma="grid") -> UnscentedKalmanFilter:
+    """filterpy's UKF on the 16-state augmented vector, with the same sigma points over the angles:
+    stock Merwe points (n + kappa = 3) for ``merwe``, :class:`AugmentedGridPoints` for ``grid``."""
+    if sigma == "merwe":
+        points = MerweScaledSigmaPoints(DIM_X, alpha=1.0, beta=2.0, kappa=2 + SIGMA_KAPPA - DIM_X, subtract=residual_x)
+    else:
+        points = AugmentedGridPoints(DIM_X)
+    return UnscentedKalmanFilter(dim_x=DIM_X, dim_z=6, dt=0.01, hx=hx, fx=fx, points=points,
+                                 x_mean_fn=state_mean, residual_x=residual_x, state_add=state_add)
+
+
+def _hx(sensors):
+    def hx(x):
+        f_b, _, ok = reading_and_jacobian(x[1], x[0], PROBE, PIPE)
+        assert bool(ok)
+        return np.concatenate([(f_b + x[ACCEL]) @ MOUNTS[s] + x[OFFSETS[s]] for s in sensors])
+    return hx
+
+
+@pytest.mark.parametrize("sigma", ["grid", "merwe"])
+@pytest.mark.parametrize("sensors", [(0, 1), (0,), (1,)])
+@pytest.mark.parametrize("estimate", [True, False])
+def test_update_matches_filterpys_ukf_on_the_augmented_state(sensors, estimate, sigma):
+    rng = np.random.default_rng(7 + len(sensors) + 10 * estimate)
+    for _ in range(20):
+        fast = _random_filter(rng, estimate, sigma)
+        ref = _augmented_ukf(lambda x, dt: x, _hx(sensors), sigma)
+        ref.x, ref.P = fast.x.copy(), fast.P.copy()
+        x0, p0 = fast.x.copy(), fast.P.copy()
+        m = 3 * len(sensors)
+        z = _hx(sensors)(fast.x) + rng.normal(0, 0.05, m)
+        r = np.diag(rng.uniform(0.01, 0.05, m) ** 2)
+        res = fast.update(z, sensors, r, force=True)
+        # the reference: sigma points drawn from the prior, then filterpy's update
+        ref.sigmas_f = ref.points_fn.sigma_points(ref.x, ref.P)
+        ref.update(z, R=r)
+        if estimate:
+            x_ref, p_ref = ref.x, ref.P
+        else:  # Schmidt: the offsets' gains zero, P = P - K'Pzx - PxzK'^T + K'SK'^T
+            k = ref.K.copy()
+            pxz = k @ ref.S
+            k[7:13] = 0.0
+            x_ref = state_add(x0, k @ ref.y)
+            p_ref = p0 - k @ pxz.T - pxz @ k.T + k @ ref.S @ k.T
+        np.testing.assert_allclose(residual_x(fast.x, x_ref), 0.0, atol=1e-10)
+        np.testing.assert_allclose(fast.P, p_ref, atol=1e-12, rtol=1e-9)
+        assert res.nis == pytest.approx(float(ref.y @ np.linalg.solve(ref.S, ref.y)), rel=1e-9)
+
+
+@pytest.mark.parametrize("with_gyro", [True, False])
+def test_predict_matches_filterpys_ukf_on_the_augmented_state(with_gyro):
+    rng = np.random.default_rng(11 + with_gyro)
+    for _ in range(20):
+        fast = _random_filter(rng)
+        u = rng.normal(0, 0.3, 3) if with_gyro else None
+        dt, dtemp, turn = 0.01 + 0.02 * rng.uniform(), rng.normal(0, 0.05), 0.02 * rng.uniform()
+        x0, p0 = fast.x.copy(), fast.P.copy()
+        fast.predict(dt, u, dtemp_k=dtemp, turn_rad=turn, accel_var=0.1**2)
+        f_mat, q, x1 = fast.F, fast.Q, fast.x.copy()
+        # the step is x' = F x + B u (angles wrapped): F maps deviations from the prior mean
+        def fx(x, dt_):
+            return state_add(x1, f_mat @ residual_x(x, x0))
+
+        ref = _augmented_ukf(fx, _hx((0, 1)))
+        ref.x, ref.P = x0.copy(), p0.copy()
+        ref.Q = q
+        assert np.all(np.linalg.eigvalsh(q) >= -1e-15)
+        ref.predict(dt=dt)
+        np.testing.assert_allclose(residual_x(fast.x, ref.x), 0.0, atol=1e-10)
+        np.testing.assert_allclose(fast.P, ref.P, atol=1e-12, rtol=1e-8)
+
+
+def test_linear_pseudo_measurements_match_filterpys_kalman_update():
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        fast = _random_filter(rng)
+        x0, p0 = fast.x.copy(), fast.P.copy()
+        u = rng.normal(0, 0.01, 3)
+        var = (0.05 * DEG) ** 2
+        fast.zero_rate(u, var, force=True)
+        h = np.zeros((3, DIM_X))
+        h[:, GYRO_BIAS] = np.eye(3)
+        x_ref, p_ref = kf_update(x0.copy(), p0.copy(), u, np.eye(3) * var, h)
+        np.testing.assert_allclose(residual_x(fast.x, x_ref), 0.0, atol=1e-12)
+        np.testing.assert_allclose(fast.P, 0.5 * (p_ref + p_ref.T), atol=1e-14)
+
+
+def test_mirror_is_the_twin_with_the_correlation_flipped():
+    rng = np.random.default_rng(5)
+    f = _random_filter(rng)
+    x0, p0 = f.x.copy(), f.P.copy()
+    f.mirror()
+    assert f.x[0] == pytest.approx((-x0[0]) % (2 * math.pi))
+    assert residual_x(f.x, x0)[1] == pytest.approx(-math.pi, abs=1e-12) or residual_x(f.x, x0)[1] == pytest.approx(math.pi)
+    assert f.P[0, 1] == pytest.approx(-p0[0, 1]) and f.P[0, 0] == p0[0, 0] and f.P[1, 1] == p0[1, 1]
+    # the twin reads the same
+    fb0, _, _ = reading_and_jacobian(x0[1], x0[0], PROBE, PIPE)
+    fb1, _, _ = reading_and_jacobian(f.x[1], f.x[0], PROBE, PIPE)
+    np.testing.assert_allclose(fb0, fb1, atol=1e-9)
+
+
+def test_initialize_pose_keeps_the_sensor_offsets():
+    rng = np.random.default_rng(9)
+    f = _random_filter(rng)
+    b, o, p_lin = f.x[4:].copy(), f.P[4:, 4:].copy(), f.P.copy()
+    f.initialize_pose(1.0, 0.2, np.diag([1e-4, 4e-4]), rate_std=0.3)
+    np.testing.assert_array_equal(f.x[4:], b)
+    np.testing.assert_array_equal(f.P[4:, 4:], o)
+    assert np.all(f.P[:4, 4:] == 0) and f.P[2, 2] == pytest.approx(0.09)
+    assert not np.allclose(p_lin[:4, 4:], 0)
+
+
+def test_a_constant_gyro_offset_grows_the_heading_variance_like_t_squared():
+    f = PoseFilter(PROBE, PIPE, MOUNTS, NOISE, gyro_bias_std=0.1 * DEG)
+    f.initialize_pose(0.0, 0.0, np.diag([1e-8, 1e-8]))
+    var = []
+    for k in range(1000):
+        f.predict(0.01, np.zeros(3))
+        if k in (99, 999):
+            var.append(f.P[1, 1])
+    # 1 s -> 10 s: about 100 times (T^2), not 10 times (white noise)
+    assert 70 < var[1] / var[0] < 110
+    assert math.sqrt(var[1]) == pytest.approx(1.0 * DEG, rel=0.1)
+
+
+def test_the_interaction_term_is_the_variance_of_a_bilinear_reading():
+    f = PoseFilter(PROBE, PIPE, MOUNTS, NOISE)
+    rng = np.random.default_rng(2)
+    l11, l21, l22 = 0.01, 0.002, 0.05
+    xi = f._xi
+    dth = np.stack([l11 * xi[:, 0], l21 * xi[:, 0] + l22 * xi[:, 1]], -1)
+    k, j, q = rng.normal(size=3), rng.normal(size=(3, 2)), rng.normal(size=3)
+    # linear + quadratic in omega + k * domega * dalpha
+    h = (dth @ j.T) + np.outer(dth[:, 0] ** 2, q) + np.outer(dth[:, 0] * dth[:, 1], k)
+    # the product's variance given omega: k k^T P_ww P_aa|w (the linear and squared terms cancel)
+    np.testing.assert_allclose(f.interaction_cov(h), np.outer(k, k) * l11**2 * l22**2, rtol=1e-12, atol=1e-18)
