@@ -1,93 +1,173 @@
-"""The RTS smoother (cpe_service.estimation.smoother) against filterpy's, and what it keeps."""
+"""The RTS smoother (cpe_service.estimation.smoother) against filterpy's, and what it keeps.
+
+The smoother only needs what the filter records at each prediction (posterior,
+prior, cross-covariance): checked against filterpy's own smoothers for both kinds
+of prediction, the pose filter's linear one (``KalmanFilter.rts_smoother``) and a
+sigma-point one (``UnscentedKalmanFilter.rts_smoother``), to 1e-12.
+"""
 
 import math
 
 import numpy as np
 import pytest
-from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+from filterpy.kalman import KalmanFilter, MerweScaledSigmaPoints, UnscentedKalmanFilter
 
 from cpe_service.contact.geometry import Pipe, Probe
 from cpe_service.contact.mounts import PRESETS
-from cpe_service.estimation.model import DIM_X, PoseFilter
+from cpe_service.estimation.model import DIM_X, OFFSETS, ModelNoise, PoseFilter
 from cpe_service.estimation.smoother import FilterHistory, Smoothed, rts, smoothed_poses
-from cpe_service.estimation.ukf import _sigma_subtract, circular_ut, residual_x, state_add, state_mean
 from cpe_service.records import make_pose
 
+DEG = math.pi / 180.0
 PROBE, PIPE = Probe.from_mm(60, 80), Pipe.from_mm(507)
 MOUNTS = {0: PRESETS["identity"], 1: PRESETS["galperin-45-45"]}
+NOISE = ModelNoise(
+    gyro_noise=0.1 * DEG, gyro_scale_error=0.003, scale_corr_updates=100.0, gyro_bias_walk=0.002 * DEG,
+    gyro_tco=0.05 * DEG, offset_std=0.03, offset_tau_s=600.0, accel_tco=0.0098, angular_accel=0.5,
+)
 
 
-def _run_segment(n: int, omega: float, alpha: float, rates: np.ndarray, seed: int = 1):
-    """A PoseFilter over n predictions with accelerometer updates, recorded as the tracker
-    records it: (history, the filter, Q, truth)."""
+def _run_segment(n: int, omega: float, alpha: float, rate_dps=(5.0, -3.0, 1.0), seed: int = 1,
+                 estimate_offsets: bool = True, gyro_noise: bool = True):
+    """The pose filter over n predictions (gyro driven) with accelerometer updates, recorded as
+    the tracker records it: (history, the transitions F and process noises Q of the predictions)."""
     rng = np.random.default_rng(seed)
-    pf = PoseFilter(PROBE, PIPE, MOUNTS)
-    pf.initialize(omega, alpha, np.diag([1e-4, 4e-3]))
-    q = np.diag([1e-8, 1e-8, 1e-5, 1e-5, 1e-9, 1e-9])
-    pf.ukf.Q = q
+    pf = PoseFilter(PROBE, PIPE, MOUNTS, NOISE, estimate_offsets=estimate_offsets)
+    pf.initialize_pose(omega, alpha, np.diag([(0.5 * DEG) ** 2, (3.0 * DEG) ** 2]))
+    pf.accel_var = 0.02**2
     hist = FilterHistory(None, 100.0)
     hist.start(pf.consider)
     hist.tail(0.0, pf.x.copy(), pf.P.copy())
-    truth = np.array([omega, alpha])
+    fs, qs = [], []
+    u = np.radians(rate_dps)
     for k in range(n):
         x0, p0 = pf.x.copy(), pf.P.copy()
-        pf.ukf.predict(dt=0.01, UT=circular_ut, rates=rates)
+        pf.predict(0.01, u + (rng.normal(0, 0.1 * DEG, 3) if gyro_noise else 0.0), turn_rad=0.001)
         hist.link(0.01 * k, x0, p0, pf.x.copy(), pf.P.copy(), pf.cross_covariance())
-        truth = truth + 0.01 * rates
-        h = pf.measure(pf.ukf.sigmas_f, (0, 1))
-        zt = pf.measure(np.concatenate([truth, np.zeros(4)])[None, :], (0, 1))[0]
-        pf.update(zt + rng.normal(0, 0.05, 6), (0, 1), np.full(6, 0.05**2), force=True)
+        fs.append(pf.F.copy())
+        qs.append(pf.Q.copy())
+        z = pf.measure(pf.x[None, :2], (0, 1))[0] + rng.normal(0, 0.05, 6)
+        pf.update(z, (0, 1), np.full(6, 0.05**2), force=True)
         hist.tail(0.01 * (k + 1), pf.x.copy(), pf.P.copy())
-        del h
-    return hist, pf, q
+    return hist, np.array(fs), np.array(qs)
 
 
-@pytest.mark.parametrize("omega, alpha", [(0.3, 0.2), (2 * math.pi - 0.002, math.pi - 0.004), (0.001, -math.pi + 0.003)])
-def test_rts_matches_filterpy_rts_smoother(omega, alpha):
-    rates = np.array([0.15, -0.25])  # across the wraps of omega and alpha within the segment
-    hist, pf, q = _run_segment(40, omega, alpha, rates)
+def _stacked(hist):
     seg = hist._segments[0]
     t, x, p, xp, pp, c = seg.arrays()
-    xs, ps = rts(x, p, xp, pp, c, seg.tail[1], seg.tail[2])
-    # filterpy recomputes the sigma points from each stored posterior (same fx, Q and UT)
-    points = MerweScaledSigmaPoints(DIM_X, alpha=1.0, beta=2.0, kappa=0.0, subtract=_sigma_subtract)
-    ref = UnscentedKalmanFilter(
-        dim_x=DIM_X, dim_z=6, dt=0.01, hx=None, fx=lambda s, dt: PoseFilter._fx(s, dt, rates=rates), points=points,
-        x_mean_fn=state_mean, residual_x=residual_x, state_add=state_add,
-    )
-    ref.Q = q
-    xf = np.concatenate([x, seg.tail[1][None]])
-    pfs = np.concatenate([p, seg.tail[2][None]])
-    rx, rp, _ = ref.rts_smoother(xf, pfs, dts=0.01, UT=circular_ut)
-    d = xs - rx
-    d[:, :2] = (d[:, :2] + math.pi) % (2 * math.pi) - math.pi  # filterpy does not wrap its result
-    assert np.max(np.abs(d)) < 1e-12
+    return (t, x, p, xp, pp, c), np.concatenate([x, seg.tail[1][None]]), np.concatenate([p, seg.tail[2][None]])
+
+
+def test_rts_matches_filterpy_on_the_pose_filter():
+    # filterpy's linear RTS predicts F x (no B u): a probe held still, the gyro reading zero
+    hist, fs, qs = _run_segment(60, 1.0, 0.3, rate_dps=(0.0, 0.0, 0.0), gyro_noise=False)
+    (t, x, p, xp, pp, c), xf, pfs = _stacked(hist)
+    xs, ps = rts(x, p, xp, pp, c, xf[-1], pfs[-1])
+    # filterpy's linear RTS from the posteriors, F and Q (no angle crosses a wrap here)
+    kf = KalmanFilter(dim_x=DIM_X, dim_z=1)
+    # (its Fs[k + 1], Qs[k + 1] take step k to k + 1)
+    rx, rp, _, _ = kf.rts_smoother(xf, pfs, Fs=[np.eye(DIM_X)] + list(fs), Qs=[np.zeros((DIM_X, DIM_X))] + list(qs))
+    assert np.max(np.abs(xs - rx)) < 1e-12
     assert np.max(np.abs(ps - rp)) < 1e-12
-    # the smoother knows more than the filter: the angles' variance never grows
-    assert np.all(ps[:, 0, 0] <= pfs[:, 0, 0] + 1e-15) and np.all(ps[:, 1, 1] <= pfs[:, 1, 1] + 1e-15)
-    assert ps[0, 0, 0] < 0.5 * pfs[0, 0, 0]
+    # the prior the filter recorded is F x and F P F^T + Q: C = P F^T is the link
+    np.testing.assert_allclose(xp, np.einsum("kij,kj->ki", fs, x), atol=1e-15)
+    np.testing.assert_allclose(pp, fs @ p @ np.swapaxes(fs, 1, 2) + qs, atol=1e-15)
+    # the smoother knows more than the filter: no variance grows
+    d = np.diagonal(ps, axis1=1, axis2=2) <= np.diagonal(pfs, axis1=1, axis2=2) + 1e-15
+    assert d.all()
+    assert ps[0, 0, 0] < 0.5 * pfs[0, 0, 0] and ps[0, 1, 1] < 0.5 * pfs[0, 1, 1]
 
 
-def test_cross_covariance_is_the_sigma_points_one():
-    pf = PoseFilter(PROBE, PIPE, MOUNTS)
-    pf.initialize(0.5, 0.1, np.diag([1e-4, 1e-3]))
-    pf.ukf.Q = np.eye(DIM_X) * 1e-9
-    x0, p0 = pf.x.copy(), pf.P.copy()
-    pf.ukf.predict(dt=0.01, UT=circular_ut, rates=np.array([0.1, 0.0]))
-    c = pf.cross_covariance()
-    # this process is linear (x' = F x + B u): C = P F^T
-    f = np.eye(DIM_X)
-    f[0:2, 2:4] = 0.005 * np.eye(2)
-    f[0:2, 4:6] = -0.005 * np.eye(2)
-    f[2:4, 2:4] = 0.0
-    f[2:4, 4:6] = -np.eye(2)
-    np.testing.assert_allclose(c, p0 @ f.T, atol=1e-15)
-    del x0
+@pytest.mark.parametrize("omega, alpha", [(2 * math.pi - 0.004, math.pi - 0.004), (0.003, -math.pi + 0.003)])
+def test_rts_wraps_the_angles(omega, alpha):
+    # the same segment across the wraps of omega and alpha: the smoothed angles are the
+    # smoothed angles of the segment shifted away from the wraps, shifted back
+    hist, _, _ = _run_segment(40, omega, alpha, rate_dps=(25.0, 20.0, 5.0))
+    (t, x, p, xp, pp, c), xf, pfs = _stacked(hist)
+    crossed = np.ptp(x[:, 0]) > math.pi or np.ptp(x[:, 1]) > math.pi
+    assert crossed  # the segment does cross a wrap
+    xs, ps = rts(x, p, xp, pp, c, xf[-1], pfs[-1])
+    shift = np.zeros(DIM_X)
+    shift[:2] = [math.pi, math.pi]
+
+    def sh(a):
+        b = a.copy()
+        b[..., 0] = np.mod(b[..., 0] + math.pi, 2 * math.pi)
+        b[..., 1] = np.mod(b[..., 1], 2 * math.pi) - math.pi
+        return b
+
+    ys, qs_ = rts(sh(x), p, sh(xp), pp, c, sh(xf[-1]), pfs[-1])
+    d = ys - sh(xs)
+    d[:, :2] = (d[:, :2] + math.pi) % (2 * math.pi) - math.pi
+    assert np.max(np.abs(d)) < 1e-12 and np.max(np.abs(qs_ - ps)) < 1e-12
+    assert (xs[:, 0] >= 0).all() and (xs[:, 0] < 2 * math.pi).all() and (np.abs(xs[:, 1]) <= math.pi).all()
+
+
+class _RecordingUKF(UnscentedKalmanFilter):
+    """filterpy's UKF that keeps the sigma points it propagated (for the cross-covariance)."""
+
+    def compute_process_sigmas(self, dt, fx=None, **fx_args):
+        self.x_pre = self.x.copy()
+        self.sigmas_pre = self.points_fn.sigma_points(self.x, self.P)
+        super().compute_process_sigmas(dt, fx, **fx_args)
+        self.sigmas_prop = self.sigmas_f.copy()
+
+
+def _pend_fx(x, dt):
+    # a pendulum: angle, rate (a non-linear prediction)
+    return np.array([x[0] + dt * x[1], x[1] - dt * 9.81 / 0.5 * math.sin(x[0])])
+
+
+def _resid(a, b):
+    d = np.subtract(a, b)
+    d[0] = (d[0] + math.pi) % (2 * math.pi) - math.pi
+    return d
+
+
+def test_rts_matches_filterpy_unscented_rts_smoother():
+    rng = np.random.default_rng(5)
+    points = MerweScaledSigmaPoints(2, alpha=0.5, beta=2.0, kappa=1.0, subtract=_resid)
+    ukf = _RecordingUKF(dim_x=2, dim_z=1, dt=0.02, hx=lambda x: np.array([math.sin(x[0])]), fx=_pend_fx,
+                        points=points, residual_x=_resid)
+    ukf.x = np.array([1.0, 0.0])
+    ukf.P = np.diag([0.1, 0.1])
+    ukf.Q = np.diag([1e-5, 1e-3])
+    ukf.R = np.array([[0.01]])
+    truth = np.array([1.2, 0.0])
+    xs_f, ps_f, links = [ukf.x.copy()], [ukf.P.copy()], []
+    for _ in range(50):
+        ukf.predict()
+        w = ukf.Wc
+        cross = ((ukf.sigmas_pre - ukf.x_pre).T * w) @ np.array([_resid(s, ukf.x) for s in ukf.sigmas_prop])
+        links.append((ukf.x.copy(), ukf.P.copy(), cross))
+        truth = _pend_fx(truth, 0.02)
+        ukf.update(np.array([math.sin(truth[0]) + rng.normal(0, 0.1)]))
+        xs_f.append(ukf.x.copy())
+        ps_f.append(ukf.P.copy())
+    xf, pfs = np.array(xs_f), np.array(ps_f)
+    xp, pp, c = (np.array(v) for v in zip(*links))
+    mine, mine_p = rts(xf[:-1], pfs[:-1], xp, pp, c, xf[-1], pfs[-1], angles=(0,))
+    ref, ref_p, _ = ukf.rts_smoother(xf, pfs)
+    d = mine - ref
+    d[:, 0] = (d[:, 0] + math.pi) % (2 * math.pi) - math.pi  # filterpy does not wrap its result
+    assert np.max(np.abs(d)) < 1e-12
+    np.testing.assert_allclose(mine_p, ref_p, atol=1e-12)
+
+
+def test_considered_offsets_are_left_as_the_filter_had_them():
+    hist, _, _ = _run_segment(30, 1.0, 0.3, estimate_offsets=False)
+    seg = hist._segments[0]
+    assert seg.consider == tuple(range(OFFSETS[0].start, OFFSETS[1].stop))
+    sm = hist.smooth()
+    (t, x, p, _, _, _), xf, pfs = _stacked(hist)
+    o = slice(OFFSETS[0].start, OFFSETS[1].stop)
+    np.testing.assert_allclose(sm.x[:, o], xf[:, o], atol=1e-15)
+    np.testing.assert_allclose(sm.p[:, o, o], pfs[:, o, o], atol=1e-15)
+    assert (sm.p[:-1, 0, 0] < pfs[:-1, 0, 0]).all()
 
 
 def test_ring_keeps_the_same_smoothed_values_as_the_whole_segment():
-    rates = np.array([0.05, 0.02])
-    full, _, _ = _run_segment(60, 1.0, 0.3, rates)
+    full, _, _ = _run_segment(60, 1.0, 0.3)
     ring = FilterHistory(0.2, 100.0)  # 22 links
     seg = full._segments[0]
     ring.start()
@@ -124,7 +204,7 @@ def test_a_link_after_the_tail_dangles_and_segments_stay_apart():
     np.testing.assert_allclose(sm.x[2], [1.0, 1.0])
 
 
-def test_consider_states_are_not_smoothed():
+def test_consider_rows_of_the_gain_are_zero():
     x = np.zeros((1, 3))
     p = np.eye(3)[None]
     c = 0.5 * np.eye(3)[None]

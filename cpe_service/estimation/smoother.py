@@ -51,19 +51,6 @@ ANGLES = (0, 1)
 BLOCK = 1024
 
 
-def _wrap_diff(d: np.ndarray) -> np.ndarray:
-    """Rows of state differences with the angle entries wrapped to (-pi, pi] (in place)."""
-    d[..., ANGLES] = np.pi - np.mod(np.pi - d[..., ANGLES], TWO_PI)
-    return d
-
-
-def _normalise(x: np.ndarray) -> np.ndarray:
-    """A state with omega in [0, 2 pi) and alpha in (-pi, pi] (in place)."""
-    x[..., 0] = np.mod(x[..., 0], TWO_PI)
-    x[..., 1] = np.pi - np.mod(np.pi - x[..., 1], TWO_PI)
-    return x
-
-
 def rts(
     x: np.ndarray,
     p: np.ndarray,
@@ -73,6 +60,7 @@ def rts(
     x_last: np.ndarray,
     p_last: np.ndarray,
     consider: tuple[int, ...] = (),
+    angles: tuple[int, ...] = ANGLES,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Fixed-interval RTS smoothing of one segment.
 
@@ -82,6 +70,8 @@ def rts(
         cross: ``C_{k+1} = Cov(x_k, x_{k+1}^-)`` ((N, n, n)).
         x_last, p_last: the segment's last posterior ``x_N``, ``P_N``.
         consider: indices of consider states (not smoothed).
+        angles: indices of the circular states (rad): differences wrapped to (-pi, pi], the
+            first smoothed into [0, 2 pi), the others into (-pi, pi] (the pose's omega, alpha).
     Returns:
         (xs (N+1, n), ps (N+1, n, n)): the smoothed states and covariances, the last row the tail's.
     """
@@ -96,15 +86,18 @@ def rts(
     gains = np.linalg.solve(p_prior, np.swapaxes(cross, 1, 2)).swapaxes(1, 2)
     if consider:
         gains[:, list(consider), :] = 0.0
+    first, rest = (angles[0], angles[1:]) if angles else (None, ())
     for k in range(n_links - 1, -1, -1):
         g = gains[k]
         d = xs[k + 1] - x_prior[k]
-        d[0] = math.pi - (math.pi - d[0]) % TWO_PI
-        d[1] = math.pi - (math.pi - d[1]) % TWO_PI
+        for i in angles:
+            d[i] = math.pi - (math.pi - d[i]) % TWO_PI
         # x_k^s = x_k (+) G_k (x_{k+1}^s (-) x_{k+1}^-)
         xk = x[k] + g @ d
-        xk[0] %= TWO_PI
-        xk[1] = math.pi - (math.pi - xk[1]) % TWO_PI
+        if first is not None:
+            xk[first] %= TWO_PI
+        for i in rest:
+            xk[i] = math.pi - (math.pi - xk[i]) % TWO_PI
         xs[k] = xk
         # P_k^s = P_k + G_k (P_{k+1}^s - P_{k+1}^-) G_k^T
         pk = p[k] + g @ (ps[k + 1] - p_prior[k]) @ g.T
