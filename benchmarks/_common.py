@@ -441,6 +441,62 @@ def run_engine(capture: bytes, config, chunk_bytes: int = 1 << 16) -> tuple[list
     return poses, events
 
 
+def run_engine_smoothed(capture: bytes, config, chunk_bytes: int = 1 << 16) -> tuple[list[dict], list[dict], list[dict]]:
+    """As :func:`run_engine` with ``cpe process --smooth``'s engine (``smooth="full"``): the
+    poses as published, the events, and the smoothed session (back-filled placements included).
+    The published poses are the same as :func:`run_engine`'s (the smoother only records)."""
+    from cpe_service.config import Config, config_from_dict
+    from cpe_service.engine import Engine
+
+    cfg = config if isinstance(config, Config) else config_from_dict(config)
+    engine = Engine(cfg, coverage=True, smooth="full")
+    poses: list[dict] = []
+    events: list[dict] = []
+    for i in range(0, len(capture), chunk_bytes):
+        out = engine.feed(capture[i : i + chunk_bytes])
+        poses.extend(out.poses)
+        events.extend(out.events)
+    out = engine.flush()
+    poses.extend(out.poses)
+    events.extend(out.events)
+    return poses, events, engine.session_poses
+
+
+def offset_floor(truth: dict[str, np.ndarray], sensor_errors: dict, config, t: np.ndarray) -> tuple[Stats, Stats]:
+    """The floor the unit's constant errors leave: (omega, alpha) error statistics (deg) of a
+    noiseless estimator that sees, at the truth's poses at times ``t``, the readings the
+    simulated unit gives at rest (its accelerometer offsets, scale and cross-axis errors and
+    mount errors, at the middle of the capture, none of them corrected) and inverts them with
+    the configured mounts.  No filter or smoother can beat it without knowing the offsets."""
+    from cpe_service.config import Config, config_from_dict
+    from cpe_service.contact.geometry import specific_force_body
+    from cpe_service.contact.inverse import solve_batch
+
+    cfg = config if isinstance(config, Config) else config_from_dict(config)
+    probe, pipe = cfg.probe(), cfg.pipe()
+    tr = truth_at(truth, t)
+    a, w = np.radians(tr["alpha_deg"]), np.radians(tr["omega_deg"])
+    ok = np.isfinite(a) & np.isfinite(w)
+    a, w = a[ok], w[ok]
+    if not len(a):
+        return stats(np.empty(0)), stats(np.empty(0))
+    f_b = specific_force_body(a, w, probe, pipe, cfg.gravity)
+    readings = []
+    mounts = []
+    for i, name in enumerate(("s0", "s1")):
+        if not cfg.sensors[name].enabled or i not in sensor_errors:
+            continue
+        e = sensor_errors[i]
+        f_s = f_b @ np.asarray(e["mount_true"], float)
+        readings.append(f_s @ np.asarray(e["accel_matrix"], float).T + np.asarray(e["accel_bias_mps2"], float))
+        mounts.append(cfg.sensors[name].mount)
+    res = solve_batch(np.stack(readings, axis=1), probe, pipe, mounts, heading_hint=a, prior=(a, w), g=cfg.gravity)
+    e_w = wrap180(np.degrees(res.omega_rad - w))
+    e_a = wrap180(np.degrees(res.alpha_rad - a))
+    keep = np.asarray(res.ok, dtype=bool)
+    return stats(e_w[keep]), stats(e_a[keep])
+
+
 def load_truth_csv(path: str | Path) -> dict[str, np.ndarray]:
     """A truth CSV (t_s, omega_deg, alpha_deg, axial_mm, on_pipe, ...) as arrays."""
     data = np.genfromtxt(path, delimiter=",", names=True)

@@ -16,6 +16,7 @@ errors wrapped to +-180 deg.  Columns (deg unless said):
   a p99, a max       alpha |error| 99th percentile and maximum (all clock angles)
   NEES               (e_w/s_w)^2 + (e_a/s_a)^2 per degree of freedom (goal 0.5..2)
   lost %             share of the evaluated time the filter reported ``lost``
+  sm w / sm a        omega / alpha RMSE of the offline smoother (``cpe process --smooth``) on the same run
   proto w rmse/max   the Eddyfi prototype UKF (cpe_service.estimation.prototype) on the same capture
 
 The thesis's experimental maxima (optimisation, b = 180 mm: delta omega 4.17,
@@ -39,6 +40,18 @@ A second table judges every row against issue 11's goals (definitions in
   a rmse, a 12/6     alpha RMSE away from / within 20 deg of 12:00 and 6:00 (goals 1 / 2)
   a max              alpha max |error| (goal 5)
   NEES               per run; the goal (0.5..2) is on the pool over the rows (printed below)
+
+A third table sets the offline smoother (``cpe process --smooth``: the whole
+session smoothed by a fixed-interval RTS pass, issue 12) against the filter on
+the same run, each as filter/smoother (deg): omega and alpha RMSE, p99 and
+max; ``max ratio`` the smoother's max over the filter's (omega, alpha);
+``floor`` the omega/alpha RMSE that the unit's constant errors leave
+(``_common.offset_floor``: a noiseless inverse of the unit's uncorrected
+readings at the truth's poses); ``kind`` says why a row is held to the 0.7 x
+max goal (motion, impacts, lost data) or not (still).  Goals (issue 12): never
+worse than the filter in any of the six; max at most 0.7 x the filter's where
+there is motion, impacts or lost data; NEES 0.5..2.  ``at floor``: the filter's
+RMSE at most 1.25 x the floor (verdict "(floor)"), where no smoother can lower it.
 
 ``--write-baseline`` stores this run's omega columns as today's table.
 Scenarios that CPE should refuse (``uncalibrated``) are not judged on availability.
@@ -72,8 +85,18 @@ HEADERS_11 = [
 
 HEADERS = [
     "scenario", "dur s", "n", "lost %", "w still", "w scan", "w p99", "w max",
-    "a rmse", "a 12/6", "a p99", "a max", "NEES", "proto w rmse", "proto w max", "verdict",
+    "a rmse", "a 12/6", "a p99", "a max", "NEES", "sm w", "sm a", "proto w rmse", "proto w max", "verdict",
 ]
+
+HEADERS_SM = [
+    "scenario", "kind", "w rmse", "w p99", "w max", "a rmse", "a p99", "a max", "max ratio", "floor", "NEES sm",
+    "verdict",
+]
+#: Issue 12's goals for the offline smoother.
+GOALS_SM = {"max_ratio": 0.7, "nees_min": 0.5, "nees_max": 2.0, "floor_slack": 1.25}
+#: Rows held to the max-ratio goal besides those with motion: impacts and lost data.
+IMPACTS = {"taps"}
+LOST_DATA = {"sensor-loss", "corrupt"}
 
 
 @dataclass
@@ -86,12 +109,16 @@ class Result:
     integ: bc.Integrity | None = None
     avail: bc.Availability | None = None
     proto: tuple[float, float] = (math.nan, math.nan)
+    sacc: bc.Accuracy | None = None  # the offline smoother's
+    floor: tuple[bc.Stats, bc.Stats] | None = None  # what the unit's constant errors leave (omega, alpha)
+    moving: float = math.nan  # share of the evaluated poses where the probe moves
     error: str = ""
     notes: list[str] = field(default_factory=list)
 
 
-def evaluate(name: str, capture: bytes, truth: dict, config, prototype: bool) -> Result:
-    """Run the Engine (and the prototype) on a capture and score it against the truth."""
+def evaluate(name: str, capture: bytes, truth: dict, config, prototype: bool, sensor_errors: dict | None = None) -> Result:
+    """Run the Engine (and the prototype) on a capture and score it (and its offline smoothing)
+    against the truth; ``sensor_errors``: the simulated unit's, for the offsets' floor."""
     from cpe_service.config import Config, config_from_dict
 
     cfg = config if isinstance(config, Config) else config_from_dict(config)
@@ -104,12 +131,19 @@ def evaluate(name: str, capture: bytes, truth: dict, config, prototype: bool) ->
         pa = bc.accuracy({"t_s": out.t_s, "omega_deg": out.omega_deg}, truth)
         res.proto = (pa.omega.rmse, pa.omega.max)
     try:
-        poses, _events = bc.run_engine(capture, cfg)
+        poses, _events, smoothed = bc.run_engine_smoothed(capture, cfg)
     except ImportError as exc:
         res.error = f"no engine ({exc})"
         return res
     est = bc.pose_arrays(poses)
     res.acc = bc.accuracy(est, truth)
+    if smoothed:
+        res.sacc = bc.accuracy(bc.pose_arrays(smoothed), truth)
+    t = est["t_s"][bc.evaluation_mask(truth, est["t_s"]) & ~est["lost"]]
+    if len(t):
+        res.moving = float(np.mean(bc.moving_at(truth, t)))
+        if sensor_errors:
+            res.floor = bc.offset_floor(truth, sensor_errors, cfg, t[::5])
     res.integ = bc.integrity(est, truth, cfg.probe(), cfg.pipe())
     res.avail = bc.availability(est, truth)
     return res
@@ -118,16 +152,65 @@ def evaluate(name: str, capture: bytes, truth: dict, config, prototype: bool) ->
 def row_5(r: Result) -> tuple[list, list[str]]:
     """The issue 5 table's row and the goals it misses."""
     if r.acc is None:
-        return [r.name, r.dur, 0] + [math.nan] * 10 + [*r.proto, "no engine"], [r.error or "error"]
+        return [r.name, r.dur, 0] + [math.nan] * 12 + [*r.proto, "no engine"], [r.error or "error"]
     acc = r.acc
     miss = bc.misses(acc)
+    sm = r.sacc
     row = [
         r.name, r.dur, acc.n, 100.0 * acc.lost_fraction,
         acc.omega_still.rmse, acc.omega_scan.rmse, acc.omega.p99, acc.omega.max,
         acc.alpha.rmse, acc.alpha_poles.rmse, acc.alpha_all.p99, acc.alpha_all.max,
-        acc.nees, r.proto[0], r.proto[1], "PASS" if not miss else "MISS",
+        acc.nees, sm.omega.rmse if sm else math.nan, sm.alpha_all.rmse if sm else math.nan,
+        r.proto[0], r.proto[1], "PASS" if not miss else "MISS",
     ]
     return row, miss
+
+
+def kind(r: Result) -> str:
+    """Why a row is held to the smoother's max-ratio goal: motion, impacts, lost data (or still)."""
+    out = []
+    if np.isfinite(r.moving) and r.moving >= 0.1:
+        out.append("motion")
+    if r.name in IMPACTS:
+        out.append("impacts")
+    if r.name in LOST_DATA:
+        out.append("lost data")
+    return ", ".join(out) or "still"
+
+
+def row_sm(r: Result) -> tuple[list, list[str], bool] | None:
+    """The smoother table's row, the goals it misses, and whether the filter is at the offsets' floor."""
+    if r.acc is None or r.sacc is None or not r.sacc.n:
+        return None
+    f, s, g = r.acc, r.sacc, GOALS_SM
+    pairs = {
+        "w rmse": (f.omega.rmse, s.omega.rmse), "w p99": (f.omega.p99, s.omega.p99), "w max": (f.omega.max, s.omega.max),
+        "a rmse": (f.alpha_all.rmse, s.alpha_all.rmse), "a p99": (f.alpha_all.p99, s.alpha_all.p99),
+        "a max": (f.alpha_all.max, s.alpha_all.max),
+    }
+    miss = []
+    for key, (a, b) in pairs.items():
+        if np.isfinite(a) and np.isfinite(b) and b > a + 5e-4:  # worse by more than the table's rounding
+            miss.append(f"{key} {b:.3f}>{a:.3f}")
+    ratios = (s.omega.max / f.omega.max if f.omega.max > 0 else math.nan,
+              s.alpha_all.max / f.alpha_all.max if f.alpha_all.max > 0 else math.nan)
+    k = kind(r)
+    if k != "still":
+        for name, q in zip(("w", "a"), ratios):
+            if np.isfinite(q) and q > g["max_ratio"]:
+                miss.append(f"{name} max x{q:.2f}>{g['max_ratio']:g}")
+    if np.isfinite(s.nees) and not g["nees_min"] <= s.nees <= g["nees_max"]:
+        miss.append(f"NEES {s.nees:.2f}")
+    at_floor = False
+    fl = "-"
+    if r.floor is not None:
+        fw, fa = r.floor
+        fl = f"{fw.rmse:.3f}/{fa.rmse:.3f}"
+        at_floor = bool(np.isfinite(fw.rmse) and f.omega.rmse <= g["floor_slack"] * fw.rmse)
+    cells = [f"{a:.3f}/{b:.3f}" for a, b in pairs.values()]
+    row = [r.name, k, *cells, f"{ratios[0]:.2f}/{ratios[1]:.2f}", fl, s.nees,
+           ("PASS" if not miss else "MISS") + (" (floor)" if at_floor else "")]
+    return row, miss, at_floor
 
 
 def misses_11(r: Result, today: dict[str, float] | None) -> list[str]:
@@ -258,8 +341,8 @@ def main(argv: list[str] | None = None) -> int:
     def run(name: str, make) -> None:
         t0 = time.perf_counter()
         try:
-            capture, truth, cfg = make()
-            results.append(evaluate(name, capture, truth, cfg, not args.no_prototype))
+            capture, truth, cfg, *errors = make()
+            results.append(evaluate(name, capture, truth, cfg, not args.no_prototype, errors[0] if errors else None))
         except Exception as exc:  # a benchmark reports a broken scenario and goes on
             notes.append(f"{name}: {type(exc).__name__}: {exc}\n{traceback.format_exc(limit=3)}")
             results.append(Result(name, math.nan, error="error"))
@@ -268,7 +351,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in names:
         def make(name=name):
             res = sim.simulate(name, seed=args.seed)
-            return res.capture, res.truth, res.config
+            return res.capture, res.truth, res.config, res.sensor_errors
         run(name, make)
     if not args.no_sample and not args.scenario and SAMPLE_DIR.is_dir():
         run("sample_capture", lambda: ((SAMPLE_DIR / "capture.bin").read_bytes(), bc.load_truth_csv(SAMPLE_DIR / "truth.csv"),
@@ -287,7 +370,7 @@ def main(argv: list[str] | None = None) -> int:
         if miss:
             misses[r.name.strip()] = miss
     thesis = ["thesis experiment (max)", math.nan, "", "", math.nan, math.nan, math.nan, bc.THESIS_MAX_OMEGA_DEG,
-              math.nan, math.nan, math.nan, bc.THESIS_MAX_ALPHA_DEG, math.nan, math.nan, math.nan, ""]
+              math.nan, math.nan, math.nan, bc.THESIS_MAX_ALPHA_DEG, math.nan, math.nan, math.nan, math.nan, math.nan, ""]
     rows.append(thesis)
 
     print(f"Accuracy against simulated truth, seed {args.seed} (deg; from 0.5 s after each placement)")
@@ -337,6 +420,33 @@ def main(argv: list[str] | None = None) -> int:
             print(f"  {name}: {', '.join(m)}")
     else:
         print("every row meets every goal of issue 11")
+    print()
+    rows_sm, misses_sm, floors = [], {}, []
+    for r in results:
+        got = row_sm(r)
+        if got is None:
+            continue
+        row, miss, at_floor = got
+        rows_sm.append(row)
+        if miss:
+            misses_sm[r.name.strip()] = miss
+        if at_floor:
+            floors.append(r.name.strip())
+    gs = GOALS_SM
+    print(f"Offline smoother (cpe process --smooth) against the filter, seed {args.seed} (deg, filter/smoother; "
+          "floor: what the unit's constant errors leave)")
+    print(bc.table(HEADERS_SM, rows_sm, floatfmt=".2f"))
+    print()
+    print(f"goals: never worse than the filter in rmse, p99, max of omega and alpha; max <= {gs['max_ratio']:g} x the "
+          f"filter's with motion, impacts or lost data; NEES {gs['nees_min']:g}..{gs['nees_max']:g}")
+    print(f"at the floor of the unit's constant errors (filter omega RMSE within {gs['floor_slack']:g} x the floor): "
+          f"{', '.join(floors) or 'none'}")
+    if misses_sm:
+        print("misses:")
+        for name, m in misses_sm.items():
+            print(f"  {name}: {', '.join(m)}")
+    else:
+        print("the smoother meets every goal on every row")
     print()
     if args.write_baseline:
         write_baseline(results, args.seed)

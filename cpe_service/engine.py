@@ -34,7 +34,7 @@ from typing import Any
 
 from .config import Config
 from .estimation import Estimator
-from .estimation.backfill import PlacementWindow
+from .estimation.backfill import MAX_BACKFILL_S, PlacementWindow
 from .estimation.smoother import FilterHistory, smoothed_poses
 
 log = logging.getLogger(__name__)
@@ -153,16 +153,35 @@ class Engine:
             return Output()
         if self.full and not flush:
             return Output()
-        cutoff = math.inf if flush else self._t_newest - self.lag_s
+        lag_cut = math.inf if flush else self._t_newest - self.lag_s
+        cutoff = lag_cut
+        if self.backfill and not flush:
+            # what a placement would back-fill (the lost poses since the contact) waits for its
+            # acquisition, so that the map is fed in time order (MAX_BACKFILL_S at most): a
+            # placement that may come (settling now), or one acquired within the lag
+            hold = self.estimator.backfill_from()
+            if hold is not None:
+                hold += self._t_offset
+            for w in self._windows:
+                if w.t_acquired + self._t_offset > lag_cut:
+                    t = w.t_from + self._t_offset
+                    hold = t if hold is None else min(hold, t)
+            if hold is not None:
+                cutoff = min(cutoff, max(hold, self._t_newest - MAX_BACKFILL_S) - 1e-6)
         poses, n_pose = self._cov_poses, _count_upto(self._cov_poses, cutoff)
-        events, n_ev = self._cov_events, _count_upto(self._cov_events, cutoff)
+        events = self._cov_events
+        n_ev = sum(1 for e in events if not float(e.get("t_s", -math.inf)) > cutoff)
         if not flush and not n_ev:
             if not n_pose or (min_interval_s > 0 and poses[n_pose - 1]["t_s"] - poses[0]["t_s"] < min_interval_s):
                 return Output()
         release, self._cov_poses = poses[:n_pose], poses[n_pose:]
-        ev, self._cov_events = events[:n_ev], events[n_ev:]
+        if n_ev == len(events):
+            ev, self._cov_events = events, []
+        else:
+            ev = [e for e in events if not float(e.get("t_s", -math.inf)) > cutoff]
+            self._cov_events = [e for e in events if float(e.get("t_s", -math.inf)) > cutoff]
         release = self._smooth(release)
-        release = self._backfill(release, cutoff)
+        release = self._backfill(release, lag_cut)
         if self.full:
             self.session_poses = release
         produced = list(self.coverage.update(release, ev))

@@ -156,6 +156,12 @@ class PlacementRecorder:
     def clear(self) -> None:
         self._updates.clear()
 
+    def t_of_last(self, n: int) -> float | None:
+        """Time (s) of the first of the last ``n`` updates kept (None: none kept)."""
+        if n <= 0 or not self._updates:
+            return None
+        return self._updates[-min(n, len(self._updates))].t_s
+
     def window(self, t_from: float | None, n_last: int | None) -> list[Update]:
         """The updates kept at or after ``t_from`` (s; the contact instant), or the last ``n_last``
         of them (the calm run the acquisition averaged; no contact switch); then cleared."""

@@ -169,6 +169,19 @@ class Estimator:
 
     # ------------------------------------------------------------------ feeding
 
+    def backfill_from(self) -> float | None:
+        """Time (s) from which the next placement's back-fill would start if it were acquired
+        now: the contact instant while the switch is closed off the pipe (without a switch,
+        the calm run being averaged); None on the pipe or while nothing is settling."""
+        tr = self.tracker
+        if tr.on_pipe:
+            return None
+        if tr.contact == 1:
+            return tr.contact_t_s
+        if tr.contact is None:
+            return self._recorder.t_of_last(len(tr.settle))
+        return None
+
     def take_placements(self) -> list[PlacementWindow]:
         """The placements acquired since the last call (oldest first), with their back-fill windows."""
         out, self._placements = self._placements, []
