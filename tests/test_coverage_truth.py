@@ -1,13 +1,15 @@
 """The truth's own coverage (sim/coverage_truth.py) and CPE's coverage against it (issue 12).
 
 First the reference itself: on the designed scans its gaps, overlaps and drifts
-are the scenario's layout.  Then CPE's coverage record (``cpe process
---coverage``: the Engine) against it, per scanning scenario, with issue 12's
-goals: every real gap found, each clock edge within 1.5 deg and each area
-within 10 %, no spurious gap (specks of one cell excepted), covered fraction
-within 0.01, and each track painted from within 5 mm of where it touched the
-pipe.  Goals today's code misses are ``xfail(strict=True)`` (the placement
-back-fill of issue 12 fixes them).
+are the scenario's layout.  Then CPE's coverage record against it, per scanning
+scenario and estimate source (``benchmarks/coverage_accuracy.py``'s: ``filter``,
+the poses painted as published with ``coverage.smooth_lag_s = 0``;
+``fixed-lag``, ``cpe process --coverage`` with the defaults, the daemon's map;
+``offline smoother``, ``cpe process --smooth``), with issue 12's goals: every
+real gap found, each clock edge within 1.5 deg and each area within 10 %, no
+spurious gap (specks of one cell excepted), covered fraction within 0.01, and
+each track painted from within 5 mm of where it touched the pipe.  A goal a
+source misses is ``xfail(strict=True)`` with the reason (the ``XFAIL`` table).
 """
 
 from __future__ import annotations
@@ -26,13 +28,13 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 import coverage_accuracy as ca  # noqa: E402
 
 SCANS = ("axial-tracks", "top-tracks", "serpentine")
-WIP = "issue 12: placement back-fill not done yet"
-#: (scenario, goal) pairs today's coverage misses (serpentine, seed 0: today's numbers).
+SOURCES = ("filter", "fixed-lag", "offline smoother")
+#: (scenario, source, goal) a source misses, and why (seed 0).
 XFAIL = {
-    ("serpentine", "edges"),  # gaps reported 25.96-62.07 and 67.71-89.15 deg against 39.50-47.40 and 82.38-89.15
-    ("serpentine", "spurious"),  # a 250 mm2 gap at the start of track 1 (11-19 deg)
-    ("serpentine", "covered"),  # 0.881 against 0.893
-    ("serpentine", "track_ends"),  # painted 8.6 mm after the touch-down
+    # the first placement, near 12:00 (clock 12 deg), takes a heading 14 deg off that only the data after it
+    # corrects; painted as published (no lag), the back-filled start of track 1 carries it: the array's
+    # slanted ends reach 10 mm beyond the touch-down
+    ("serpentine", "filter", "track_ends"): "heading of the first placement near 12:00, painted without lag",
 }
 
 
@@ -42,8 +44,9 @@ def scans():
     for name in SCANS:
         res = sim.simulate(name, seed=0)
         tc = truth_coverage(res.truth, res.config, res.meta)
-        rec = ca.coverage_by("filter", res.capture, res.config)
-        out[name] = (res, tc, ca.compare(rec, tc, res.truth, res.meta))
+        for src in SOURCES:
+            rec = ca.coverage_by(src, res.capture, res.config)
+            out[name, src] = (res, tc, ca.compare(rec, tc, res.truth, res.meta))
     return out
 
 
@@ -61,7 +64,7 @@ def test_footprint_is_across_the_heading():
 
 @pytest.mark.parametrize("name", SCANS)
 def test_truth_coverage_is_the_designed_layout(scans, name):
-    res, tc, _ = scans[name]
+    res, tc, _ = scans[name, "filter"]
     designed = res.meta.get("gaps_designed") or [res.meta["gap"]]
     assert len(tc.gaps) == len(designed)
     dpr = 360.0 / tc.n_rows
@@ -97,48 +100,58 @@ def test_truth_coverage_paints_only_on_the_pipe():
 
 def _cases(goal: str):
     for name in SCANS:
-        marks = [pytest.mark.xfail(strict=True, reason=WIP)] if (name, goal) in XFAIL else []
-        yield pytest.param(name, marks=marks, id=name)
+        for src in SOURCES:
+            why = XFAIL.get((name, src, goal))
+            marks = [pytest.mark.xfail(strict=True, reason=why)] if why else []
+            yield pytest.param((name, src), marks=marks, id=f"{name}-{src.replace(' ', '_')}")
 
 
-@pytest.mark.parametrize("name", list(_cases("found")))
-def test_every_real_gap_is_found(scans, name):
-    c = scans[name][2]
+@pytest.mark.parametrize("case", list(_cases("found")))
+def test_every_real_gap_is_found(scans, case):
+    c = scans[case][2]
     assert c.gaps and c.missed == 0, [g.truth for g in c.gaps if g.found is None]
 
 
-@pytest.mark.parametrize("name", list(_cases("edges")))
-def test_gap_clock_edges_within_one_and_a_half_degrees(scans, name):
-    c = scans[name][2]
+@pytest.mark.parametrize("case", list(_cases("edges")))
+def test_gap_clock_edges_within_one_and_a_half_degrees(scans, case):
+    c = scans[case][2]
     assert c.worst_edge_deg <= ca.GOALS["edge_deg"], [(g.truth, g.found) for g in c.gaps]
 
 
-@pytest.mark.parametrize("name", list(_cases("areas")))
-def test_gap_areas_within_ten_percent(scans, name):
-    c = scans[name][2]
+@pytest.mark.parametrize("case", list(_cases("areas")))
+def test_gap_areas_within_ten_percent(scans, case):
+    c = scans[case][2]
     assert c.worst_area <= ca.GOALS["area_frac"], [g.area_err for g in c.gaps]
 
 
-@pytest.mark.parametrize("name", list(_cases("spurious")))
-def test_no_spurious_gap(scans, name):
-    assert not scans[name][2].spurious, scans[name][2].spurious
+@pytest.mark.parametrize("case", list(_cases("spurious")))
+def test_no_spurious_gap(scans, case):
+    assert not scans[case][2].spurious, scans[case][2].spurious
 
 
-@pytest.mark.parametrize("name", list(_cases("covered")))
-def test_covered_fraction_within_a_hundredth(scans, name):
-    c = scans[name][2]
+@pytest.mark.parametrize("case", list(_cases("covered")))
+def test_covered_fraction_within_a_hundredth(scans, case):
+    c = scans[case][2]
     assert abs(c.covered - c.covered_truth) <= ca.GOALS["covered_diff"], (c.covered, c.covered_truth)
 
 
-@pytest.mark.parametrize("name", list(_cases("track_ends")))
-def test_tracks_painted_from_the_touch_down(scans, name):
-    c = scans[name][2]
-    assert len(c.tracks) == len(scans[name][0].meta["tracks"])
+@pytest.mark.parametrize("case", list(_cases("track_ends")))
+def test_tracks_painted_from_the_touch_down(scans, case):
+    c = scans[case][2]
+    assert len(c.tracks) == len(scans[case][0].meta["tracks"])
     assert c.worst_end_mm <= ca.GOALS["track_end_mm"], [(t.touch_down_mm, t.painted_from_mm) for t in c.tracks]
 
 
-@pytest.mark.parametrize("name", SCANS)
-def test_track_drift_and_overlap_match_the_truth(scans, name):
-    # met today: each track's shape is right (issue 12: "the tracks themselves were right")
-    c = scans[name][2]
+@pytest.mark.parametrize("case", list(_cases("shape")))
+def test_track_drift_and_overlap_match_the_truth(scans, case):
+    # each track's shape is right (issue 12: "the tracks themselves were right")
+    c = scans[case][2]
     assert c.worst_drift <= 0.3 and c.worst_overlap <= 2.5, (c.worst_drift, c.worst_overlap)
+
+
+def test_without_back_fill_the_serpentine_misses_as_issue_12_found():
+    # the map before issue 12 (no back-fill, no lag): unpainted track starts join the real gaps
+    res = sim.simulate("serpentine", seed=0)
+    tc = truth_coverage(res.truth, res.config, res.meta)
+    c = ca.compare(ca.coverage_by("filter, no back-fill", res.capture, res.config), tc, res.truth, res.meta)
+    assert c.worst_edge_deg > 10.0 and c.worst_end_mm > 5.0

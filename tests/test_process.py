@@ -102,3 +102,32 @@ def test_the_installed_command_runs(tmp_path):
     )
     assert r.returncode == 0, r.stderr
     assert sum(1 for _ in out.open()) > 1400
+
+
+def test_smooth_writes_the_smoothed_session(tmp_path, processed):
+    """``cpe process --smooth``: every pose on the pipe smoothed (flag), the placement back-filled
+    from the contact, seq still counting by one; the coverage painted from them, with its grid,
+    drawn by ``cpe plot``."""
+    _, d = processed
+    out = tmp_path / "smoothed.jsonl"
+    rc = main(["process", str(CAPTURE), "--config", str(CONFIG), "-o", str(out), "--smooth", "--stats",
+               str(tmp_path / "stats.json"), "--coverage", str(tmp_path / "cov.json"), "--no-progress"])
+    assert rc == 0
+    poses = list(read_poses(out))
+    plain = list(read_poses(d / "poses.jsonl"))
+    assert all(tuple(p) == POSE_FIELDS for p in poses)
+    assert [b["seq"] - a["seq"] for a, b in zip(poses, poses[1:])] == [1] * (len(poses) - 1)
+    filled = [p for p in poses if "backfill" in p["flags"]]
+    assert filled and poses[: len(filled)] == filled and filled[-1]["seq"] == -1  # before the first placement
+    assert len(poses) == len(plain) + len(filled)
+    on = [p for p in poses[len(filled):] if p["on_pipe"]]
+    assert on and all("smoothed" in p["flags"] for p in on)
+    assert [p["t_s"] for p in poses[len(filled):]] == [p["t_s"] for p in plain]
+    assert {p["axial_mm"] for p in poses[len(filled):]} == {p["axial_mm"] for p in plain}
+    stats = json.loads((tmp_path / "stats.json").read_text())
+    assert stats["smoothed"]["poses_backfilled"] == len(filled) and stats["smoothed"]["poses_smoothed"] == len(on)
+    cov = json.loads((tmp_path / "cov.json").read_text())
+    assert "grid" in cov and cov["covered_fraction"] > 0
+    pytest.importorskip("matplotlib")
+    png = tmp_path / "map.png"
+    assert main(["plot", str(out), "--config", str(CONFIG), "-o", str(png)]) == 0 and png.stat().st_size > 10000
