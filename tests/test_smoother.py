@@ -158,12 +158,30 @@ def test_considered_offsets_are_left_as_the_filter_had_them():
     hist, _, _ = _run_segment(30, 1.0, 0.3, estimate_offsets=False)
     seg = hist._segments[0]
     assert seg.consider == tuple(range(OFFSETS[0].start, OFFSETS[1].stop))
-    sm = hist.smooth()
-    (t, x, p, _, _, _), xf, pfs = _stacked(hist)
+    (t, x, p, xp, pp, c), xf, pfs = _stacked(hist)
+    xs, ps = rts(x, p, xp, pp, c, xf[-1], pfs[-1], seg.consider)
     o = slice(OFFSETS[0].start, OFFSETS[1].stop)
-    np.testing.assert_allclose(sm.x[:, o], xf[:, o], atol=1e-15)
-    np.testing.assert_allclose(sm.p[:, o, o], pfs[:, o, o], atol=1e-15)
-    assert (sm.p[:-1, 0, 0] < pfs[:-1, 0, 0]).all()
+    np.testing.assert_allclose(xs[:, o], xf[:, o], atol=1e-15)
+    np.testing.assert_allclose(ps[:, o, o], pfs[:, o, o], atol=1e-15)
+    assert (ps[:-1, 0, 0] < pfs[:-1, 0, 0]).all()
+    np.testing.assert_allclose(hist.smooth().x, xs, atol=1e-15)
+
+
+def test_a_long_segment_is_smoothed_block_by_block(monkeypatch):
+    import cpe_service.estimation.smoother as sm
+
+    monkeypatch.setattr(sm, "BLOCK", 16)  # 100 links: six blocks and a rest
+    hist, _, _ = _run_segment(100, 1.0, 0.3)
+    seg = hist._segments[0]
+    assert len(seg.blocks) == 6 and len(seg.links) == 4
+    (t, x, p, xp, pp, c), xf, pfs = _stacked(hist)
+    xs, ps = rts(x, p, xp, pp, c, xf[-1], pfs[-1])
+    got = hist.smooth()
+    np.testing.assert_allclose(got.x, xs, atol=1e-13)
+    np.testing.assert_allclose(got.p, ps[:, :2, :2], atol=1e-15)
+    part = hist.smooth(t_from=0.305)
+    np.testing.assert_allclose(part.x, xs[-len(part):], atol=1e-13)
+    assert part.t_s[0] == pytest.approx(0.31)
 
 
 def test_ring_keeps_the_same_smoothed_values_as_the_whole_segment():
@@ -180,6 +198,7 @@ def test_ring_keeps_the_same_smoothed_values_as_the_whole_segment():
     # the backward pass from the tail only ever looks forward: the ring's rows are the full pass's
     np.testing.assert_allclose(b.x, a.x[-23:], atol=1e-14)
     np.testing.assert_allclose(b.p, a.p[-23:], atol=1e-14)
+    assert b.p.shape[1:] == (2, 2)
     # from a time on: only those rows
     c3 = full.smooth(t_from=0.5)
     assert c3.t_s[0] == pytest.approx(0.5) and len(c3) == 11
@@ -220,7 +239,7 @@ def test_smoothed_poses_keep_what_the_reporter_added():
     off = make_pose(t_s=1.01, seq=8, omega_rad=0.5, alpha_rad=0.1, omega_std_rad=0.1, alpha_std_rad=0.1,
                     radius_m=0.2535, quality="lost", on_pipe=False)
     pf = np.diag([math.radians(0.4) ** 2, math.radians(1.0) ** 2])  # the filter's: the reporter added 0.3 deg
-    ps = np.diag([math.radians(0.1) ** 2, math.radians(0.5) ** 2, 1.0, 1.0])
+    ps = np.diag([math.radians(0.1) ** 2, math.radians(0.5) ** 2])
     sm = Smoothed(np.array([1.0]), np.array([[0.6, 0.2, 0.0, 0.0]]), ps[None], pf[None])
     out = smoothed_poses([pose, off], sm, 0.2535, False)
     assert out[1] is off

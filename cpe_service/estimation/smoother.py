@@ -86,22 +86,25 @@ def rts(
     gains = np.linalg.solve(p_prior, np.swapaxes(cross, 1, 2)).swapaxes(1, 2)
     if consider:
         gains[:, list(consider), :] = 0.0
+    # P_k^s = P_k + G_k (P_{k+1}^s - P_{k+1}^-) G_k^T = M_k + G_k P_{k+1}^s G_k^T with
+    # M_k = P_k - G_k P_{k+1}^- G_k^T = P_k - G_k C_{k+1}^T (consider rows of G zero: the same)
+    m = p - gains @ np.swapaxes(cross, 1, 2) if not consider else p - gains @ p_prior @ np.swapaxes(gains, 1, 2)
     first, rest = (angles[0], angles[1:]) if angles else (None, ())
+    pi, two_pi = math.pi, TWO_PI
     for k in range(n_links - 1, -1, -1):
         g = gains[k]
         d = xs[k + 1] - x_prior[k]
         for i in angles:
-            d[i] = math.pi - (math.pi - d[i]) % TWO_PI
+            d[i] = pi - (pi - d[i]) % two_pi
         # x_k^s = x_k (+) G_k (x_{k+1}^s (-) x_{k+1}^-)
         xk = x[k] + g @ d
         if first is not None:
-            xk[first] %= TWO_PI
+            xk[first] %= two_pi
         for i in rest:
-            xk[i] = math.pi - (math.pi - xk[i]) % TWO_PI
+            xk[i] = pi - (pi - xk[i]) % two_pi
         xs[k] = xk
-        # P_k^s = P_k + G_k (P_{k+1}^s - P_{k+1}^-) G_k^T
-        pk = p[k] + g @ (ps[k + 1] - p_prior[k]) @ g.T
-        ps[k] = 0.5 * (pk + pk.T)
+        ps[k] = m[k] + g @ ps[k + 1] @ g.T
+    ps[:-1] = 0.5 * (ps[:-1] + np.swapaxes(ps[:-1], 1, 2))
     return xs, ps
 
 
@@ -109,10 +112,10 @@ def rts(
 class Smoothed:
     """Smoothed estimates at the posteriors' times, time-ordered (one segment or several).
 
-    ``t_s`` (s), ``x`` (N, n), ``p`` (N, n, n) and, per row, the filter's own
-    covariance of the two angles ``p_filter`` (N, 2, 2): a pose's reported
-    covariance less the filter's is what the reporter adds (kept on the
-    smoothed pose)."""
+    ``t_s`` (s), the smoothed state ``x`` (N, n), the smoothed covariance of the
+    two angles ``p`` (N, 2, 2) and the filter's own ``p_filter`` (N, 2, 2): a
+    pose's reported covariance less the filter's is what the reporter adds
+    (kept on the smoothed pose)."""
 
     t_s: np.ndarray
     x: np.ndarray
@@ -121,7 +124,7 @@ class Smoothed:
 
     @staticmethod
     def empty(dim: int) -> Smoothed:
-        return Smoothed(np.empty(0), np.empty((0, dim)), np.empty((0, dim, dim)), np.empty((0, 2, 2)))
+        return Smoothed(np.empty(0), np.empty((0, dim)), np.empty((0, 2, 2)), np.empty((0, 2, 2)))
 
     def __len__(self) -> int:
         return len(self.t_s)
@@ -139,45 +142,53 @@ def smoothed_poses(
     device; the last row recorded at that instant: a re-acquisition's prediction
     starts from the acquisition at the same instant).  Its sigma is the smoothed
     covariance plus what the reporter added to the filter's (kept as it was),
-    and it gets the flag ``flag``.
+    and it gets the flag ``flag``.  The fields the smoother does not touch
+    (axial position, encoder, quality, ...) are the pose's.
     """
-    from ..records import make_pose
+    from ..contact.geometry import clock_string
 
     if not len(sm):
         return list(poses)
     index = {int(round(float(t) * 1e6)): i for i, t in enumerate(sm.t_s)}  # the last row at an instant wins
-    out = []
-    for pose in poses:
-        i = None
-        if pose.get("on_pipe"):
-            us = int(round((float(pose["t_s"]) - t_offset_s) * 1e6))
-            i = index.get(us)
-            if i is None:
-                i = index.get(us - 1, index.get(us + 1))
-        if i is None:
-            out.append(pose)
+    which, rows = [], []
+    for j, pose in enumerate(poses):
+        if not pose.get("on_pipe"):
             continue
-        x, ps, pf = sm.x[i], sm.p[i], sm.p_filter[i]
-        # what the reporter added to the filter's variance (the offsets' floor, a widened sigma)
-        var_w = math.radians(pose["omega_std_deg"]) ** 2 if pose.get("omega_std_deg") is not None else pf[0, 0]
-        var_a = math.radians(pose["alpha_std_deg"]) ** 2 if pose.get("alpha_std_deg") is not None else pf[1, 1]
-        extra_w = max(var_w - float(pf[0, 0]), 0.0)
-        extra_a = max(var_a - float(pf[1, 1]), 0.0)
-        new = make_pose(
-            t_s=pose["t_s"], seq=pose["seq"], omega_rad=float(x[0]), alpha_rad=float(x[1]),
-            omega_std_rad=math.sqrt(max(float(ps[0, 0]), 0.0) + extra_w),
-            alpha_std_rad=min(math.sqrt(max(float(ps[1, 1]), 0.0) + extra_a), math.pi),
-            radius_m=radius_m, quality=pose["quality"], flags=[*pose.get("flags", ()), flag],
-            on_pipe=True, scanning=bool(pose.get("scanning")), track=pose.get("track"),
-            rates_hz=pose.get("rates_hz"), upstream_view=upstream_view, stamp_ns=pose.get("stamp_ns"),
-        )
-        # what the smoother does not touch stays as it was (axial position, encoder, other fields)
-        for k, v in pose.items():
-            if k not in new:
-                new[k] = v
-        new["axial_mm"] = pose.get("axial_mm")
-        new["encoder_ticks"] = pose.get("encoder_ticks")
-        out.append(new)
+        us = int(round((float(pose["t_s"]) - t_offset_s) * 1e6))
+        i = index.get(us)
+        if i is None:
+            i = index.get(us - 1, index.get(us + 1))
+        if i is not None:
+            which.append(j)
+            rows.append(i)
+    out = list(poses)
+    if not rows:
+        return out
+    r = np.asarray(rows)
+    deg = 180.0 / math.pi
+    # what the reporter added to the filter's variance (rad^2): reported less the filter's
+    rep = np.array([[poses[j].get("omega_std_deg") or 0.0, poses[j].get("alpha_std_deg") or 0.0] for j in which])
+    pf = sm.p_filter[r]
+    ps = sm.p[r]
+    extra_w = np.maximum((rep[:, 0] / deg) ** 2 - pf[:, 0, 0], 0.0)
+    extra_a = np.maximum((rep[:, 1] / deg) ** 2 - pf[:, 1, 1], 0.0)
+    std_w = np.round(np.sqrt(np.maximum(ps[:, 0, 0], 0.0) + extra_w) * deg, 4)
+    std_a = np.round(np.minimum(np.sqrt(np.maximum(ps[:, 1, 1], 0.0) + extra_a), math.pi) * deg, 4)
+    w = np.round(np.mod(sm.x[r, 0] * deg, 360.0), 4) % 360.0
+    a = np.round(180.0 - np.mod(180.0 - sm.x[r, 1] * deg, 360.0), 4)
+    a[a <= -180.0] = 180.0
+    arc = np.round(radius_m * np.radians(w) * 1e3, 3)
+    for n, j in enumerate(which):
+        new = dict(poses[j])
+        wn = float(w[n])
+        new["omega_deg"] = wn
+        new["alpha_deg"] = float(a[n])
+        new["omega_std_deg"] = float(std_w[n])
+        new["alpha_std_deg"] = float(std_a[n])
+        new["clock"] = clock_string(wn, upstream=upstream_view)
+        new["arc_mm"] = float(arc[n])
+        new["flags"] = list(dict.fromkeys([*new.get("flags", ()), flag]))
+        out[j] = new
     return out
 
 
@@ -208,23 +219,40 @@ class _Segment:
     def t_last(self) -> float:
         return self.tail[0] if self.tail is not None else -math.inf
 
-    def arrays(self, t_from: float = -math.inf) -> tuple[np.ndarray, ...] | None:
-        """(t, x, P, x^-, P^-, C) of the links that lead to the tail, those whose posterior
-        is at or after ``t_from`` (s); None without a tail."""
+    def parts(self, t_from: float = -math.inf) -> list[tuple[np.ndarray, ...]]:
+        """The links that lead to the tail, those whose posterior is at or after ``t_from`` (s),
+        as consecutive blocks of (t, x, P, x^-, P^-, C) arrays (empty without a tail)."""
         if self.tail is None:
-            return None
+            return []
         parts = list(self.blocks)
         if self.links:
             cols = list(zip(*self.links))
             parts.append((np.array(cols[0], dtype=float),) + tuple(np.stack(c) for c in cols[1:]))
+        # links recorded after the tail dangle: their priors have no posterior (the segment
+        # ended right after a prediction)
+        drop = self.count - self.tail_count
+        while drop > 0 and parts:
+            n = len(parts[-1][0])
+            if n <= drop:
+                parts.pop()
+                drop -= n
+            else:
+                parts[-1] = tuple(a[: n - drop] for a in parts[-1])
+                drop = 0
+        if np.isfinite(t_from):
+            while parts and parts[0][0][-1] < t_from:
+                parts.pop(0)
+            if parts:
+                first = int(np.searchsorted(parts[0][0], t_from, side="left"))
+                parts[0] = tuple(a[first:] for a in parts[0])
+        return [q for q in parts if len(q[0])]
+
+    def arrays(self, t_from: float = -math.inf) -> tuple[np.ndarray, ...] | None:
+        """:meth:`parts` as one block; None without links."""
+        parts = self.parts(t_from)
         if not parts:
             return None
-        t, x, p, xp, pp, c = (np.concatenate(z) for z in zip(*parts)) if len(parts) > 1 else parts[0]
-        # links recorded after the tail dangle: their priors have no posterior (the
-        # segment ended right after a prediction)
-        n = len(t) - (self.count - self.tail_count)
-        first = int(np.searchsorted(t[:n], t_from, side="left")) if np.isfinite(t_from) else 0
-        return t[first:n], x[first:n], p[first:n], xp[first:n], pp[first:n], c[first:n]
+        return parts[0] if len(parts) == 1 else tuple(np.concatenate(z) for z in zip(*parts))
 
 
 class FilterHistory:
@@ -294,24 +322,24 @@ class FilterHistory:
 
     def smooth(self, t_from: float = -math.inf) -> Smoothed:
         """RTS over every kept segment, from its tail back to ``t_from`` (s): the smoothed
-        estimates at the posteriors' times from ``t_from`` on, time-ordered."""
+        estimates at the posteriors' times from ``t_from`` on, time-ordered.  A long segment
+        is smoothed block by block (the backward pass carries the smoothed state from one
+        block into the one before), keeping of each row only the angles' covariance."""
         out: list[tuple[np.ndarray, ...]] = []
-        dim = None
+        dim = 2
         for seg in self._segments:
             if seg.t_last() < t_from:
                 continue
-            t_tail, x_last, p_last = seg.tail
-            arr = seg.arrays(t_from)
-            if arr is None:
-                dim = len(x_last)
-                arr = (np.empty(0), np.empty((0, dim)), np.empty((0, dim, dim)), np.empty((0, dim)),
-                       np.empty((0, dim, dim)), np.empty((0, dim, dim)))
-            t, x, p, xp, pp, c = arr
-            xs, ps = rts(x, p, xp, pp, c, x_last, p_last, seg.consider)
-            dim = xs.shape[1]
-            p_filt = np.concatenate([p[:, :2, :2], np.asarray(p_last)[None, :2, :2]])
-            out.append((np.concatenate([t, [t_tail]]), xs, ps, p_filt))
+            t_tail, x_next, p_next = seg.tail
+            dim = len(x_next)
+            rows = [(np.array([t_tail]), np.asarray(x_next)[None], np.asarray(p_next)[None, :2, :2],
+                     np.asarray(p_next)[None, :2, :2])]
+            for t, x, p, xp, pp, c in reversed(seg.parts(t_from)):
+                xs, ps = rts(x, p, xp, pp, c, x_next, p_next, seg.consider)
+                x_next, p_next = xs[0], ps[0]
+                rows.append((t, xs[:-1], ps[:-1, :2, :2], p[:, :2, :2]))
+            out.extend(reversed(rows))
         if not out:
-            return Smoothed.empty(dim or 2)
+            return Smoothed.empty(dim)
         t, xs, ps, pf = (np.concatenate(z) for z in zip(*out))
         return Smoothed(t, xs, ps, pf)
