@@ -26,10 +26,16 @@ core, beside the engine's own share on the same stream (offline); memory is the
 resident set (MiB), sampled every 2 s (``growth`` compares the last quarter of the
 run with the second quarter; runs of 5 minutes or more also print the mean of each sixth).
 
+``--lags 0 0.3`` runs each rate once per ``coverage.smooth_lag_s`` (the live map's
+fixed-lag smoother, issue 12), interleaved in the same invocation, and prints what
+the lag adds to the daemon's and the engine's CPU against the first lag: on a
+shared machine only such differences within one run mean anything.
+
 Usage::
 
     python benchmarks/stream.py                 # 1 minute per rate
     python benchmarks/stream.py --minutes 30 --rates 1600
+    python benchmarks/stream.py --rates 1600 --lags 0 0.3   # the fixed-lag map's cost
 
 Timing is printed, never asserted.  The machine is shared: note its load.
 """
@@ -152,9 +158,9 @@ class Writer:
 # --------------------------------------------------------------------------- /proc sampling
 
 
-def _engine_share_or_nan(odr_hz: float, scenario: str) -> float:
+def _engine_share_or_nan(odr_hz: float, scenario: str, lag: float | None = None) -> float:
     try:
-        return engine_share(odr_hz, scenario=scenario)
+        return engine_share(odr_hz, scenario=scenario, lag=lag)
     except Exception as exc:  # the engine's working tree mid-edit must not lose a long run's numbers
         print(f"(engine-only measurement failed: {exc!r})", file=sys.stderr)
         return float("nan")
@@ -172,21 +178,51 @@ def rss_mb(pid: int) -> float:
         return int(f.read().split()[1]) * PAGE / 2**20
 
 
-def engine_share(odr_hz: float, seconds: float = 20.0, scenario: str = "axial-tracks") -> float:
+def engine_share(odr_hz: float, seconds: float = 20.0, scenario: str = "axial-tracks", lag: float | None = None) -> float:
     """CPU share of one core that the engine alone (decoder, estimator, coverage) takes on
-    the same stream fed in 10 ms chunks, in this process: the floor under the daemon's."""
+    the same stream fed in 10 ms chunks as the daemon feeds it (poses first, the coverage
+    map in 0.1 s batches), in this process: the floor under the daemon's."""
     import sim
     from cpe_service.config import config_from_dict
     from cpe_service.engine import Engine
 
     r = sim.simulate(scenario, seed=1, duration_s=seconds, odr_hz=odr_hz)
-    cfg = config_from_dict({k: v for k, v in r.config.items() if k != "device"})
-    engine = Engine(cfg)
+    tree = {k: v for k, v in r.config.items() if k != "device"}
+    if lag is not None:
+        tree["coverage"] = dict(tree.get("coverage", {}), smooth_lag_s=lag)
+    engine = Engine(config_from_dict(tree))
     step = max(1, int(len(r.capture) / seconds / 100))  # about 10 ms of bytes
     t0 = time.process_time()
     for i in range(0, len(r.capture), step):
-        engine.feed(r.capture[i:i + step])
+        engine.feed(r.capture[i:i + step], defer_coverage=True)
+        engine.update_coverage(0.1)
     return 100.0 * (time.process_time() - t0) / seconds
+
+
+def engine_lag_cost(odr_hz: float, lags: list[float], seconds: float = 60.0, scenario: str = "axial-tracks") -> dict[float, float]:
+    """CPU share of one core (%) of the engine with each ``coverage.smooth_lag_s``, the engines
+    fed the same 10 ms chunks in turn in this process (as the daemon feeds: poses first, the
+    map in 0.1 s batches), each chunk timed with the process clock: the machine's load
+    falls alike on all of them, so their differences are what the lag costs."""
+    import sim
+    from cpe_service.config import config_from_dict
+    from cpe_service.engine import Engine
+
+    r = sim.simulate(scenario, seed=1, duration_s=seconds, odr_hz=odr_hz)
+    base = {k: v for k, v in r.config.items() if k != "device"}
+    engines = [Engine(config_from_dict({**base, "coverage": dict(base.get("coverage", {}), smooth_lag_s=lag)}))
+               for lag in lags]
+    spent = [0.0] * len(lags)
+    step = max(1, int(len(r.capture) / seconds / 100))
+    clock = time.process_time
+    for i in range(0, len(r.capture), step):
+        chunk = r.capture[i:i + step]
+        for k, engine in enumerate(engines):
+            t0 = clock()
+            engine.feed(chunk, defer_coverage=True)
+            engine.update_coverage(0.1)
+            spent[k] += clock() - t0
+    return {lag: 100.0 * sp / seconds for lag, sp in zip(lags, spent)}
 
 
 def machine_load() -> str:
@@ -198,7 +234,7 @@ def machine_load() -> str:
 
 
 def run_rate(odr_hz: float, minutes: float, port: int, tmp: Path, warmup_s: float = 5.0,
-             scenario: str = "axial-tracks") -> dict:
+             scenario: str = "axial-tracks", lag: float | None = None) -> dict:
     from cpe_service.config import write_config
 
     master, slave = os.openpty()
@@ -209,7 +245,9 @@ def run_rate(odr_hz: float, minutes: float, port: int, tmp: Path, warmup_s: floa
     cfg["probe"] = dict(cfg.get("probe", {}), id="bench")
     cfg["device"] = {"url": slave_path}
     cfg["zenoh"] = {"listen": [f"tcp/127.0.0.1:{port}"]}
-    cfg_path = tmp / f"bench-{int(odr_hz)}.toml"
+    if lag is not None:
+        cfg["coverage"] = dict(cfg.get("coverage", {}), smooth_lag_s=lag)
+    cfg_path = tmp / f"bench-{int(odr_hz)}-{lag}.toml"
     write_config(cfg, cfg_path)
     rate_hz = float(cfg.get("estimator", {}).get("rate_hz", 100.0))
     env = dict(os.environ, PYTHONUNBUFFERED="1")
@@ -292,7 +330,8 @@ def run_rate(odr_hz: float, minutes: float, port: int, tmp: Path, warmup_s: floa
             for part in np.array_split(sw, 6) if len(part)
         ],
         "frames": writer.frames_written,
-        "engine": _engine_share_or_nan(odr_hz, scenario),
+        "engine": _engine_share_or_nan(odr_hz, scenario, lag),
+        "lag": lag,
         "load": load_before,
         "daemon_errors": [ln for ln in err.splitlines() if "ERROR" in ln][:3],
     }
@@ -305,6 +344,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario", default="axial-tracks",
                     help="simulator scenario streamed in a loop (default axial-tracks: a new coverage track every "
                          "few seconds; 'static' adds none, which isolates the pipeline's own memory)")
+    ap.add_argument("--lags", type=float, nargs="+", default=[None],
+                    help="coverage.smooth_lag_s values to run each rate with (default: the configuration's)")
     ap.add_argument("--subscriber", nargs=3, metavar=("CONNECT", "PROBE", "OUT"), help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.subscriber:
@@ -313,18 +354,19 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     with tempfile.TemporaryDirectory(prefix="cpe-bench-") as d:
         for odr in a.rates:
-            rows.append(run_rate(odr, a.minutes, free_port(), Path(d), scenario=a.scenario))
+            for lag in a.lags:
+                rows.append(run_rate(odr, a.minutes, free_port(), Path(d), scenario=a.scenario, lag=lag))
     print(f"streaming benchmark: pty -> cpe run -> zenoh (tcp 127.0.0.1) -> subscriber process; "
           f"{a.minutes:g} min per rate after 5 s warm-up; scenario {a.scenario}; {os.cpu_count()} CPUs")
-    hdr = (f"{'sensors':>10} {'poses':>7} {'lost':>5} {'pose Hz':>8} | {'pipeline latency ms':^25} | "
+    hdr = (f"{'sensors':>10} {'lag s':>5} {'poses':>7} {'lost':>5} {'pose Hz':>8} | {'pipeline latency ms':^25} | "
            f"{'since t_s ms':^13} | {'daemon CPU':>10} {'engine':>7} | {'RSS MiB start/max/growth':>24} | load before")
     print(hdr)
-    print(f"{'':>10} {'':>7} {'':>5} {'':>8} | {'p50':>7} {'p99':>8} {'max':>8} | {'p50':>6} {'p99':>6} | "
+    print(f"{'':>10} {'':>5} {'':>7} {'':>5} {'':>8} | {'p50':>7} {'p99':>8} {'max':>8} | {'p50':>6} {'p99':>6} | "
           f"{'% core':>10} {'% core':>7} | {'':>24} |")
     print("-" * len(hdr))
     for r in rows:
         print(
-            f"{'2x' + format(r['odr'], '.0f') + ' Hz':>10} {r['poses']:7d} {r['lost']:5d} {r['pose_hz']:8.1f} | "
+            f"{'2x' + format(r['odr'], '.0f') + ' Hz':>10} {'cfg' if r['lag'] is None else format(r['lag'], '.2g'):>5} {r['poses']:7d} {r['lost']:5d} {r['pose_hz']:8.1f} | "
             f"{r['p50']:7.2f} {r['p99']:8.2f} {r['max']:8.2f} | {r['age_p50']:6.1f} {r['age_p99']:6.1f} | "
             f"{r['cpu']:10.1f} {r['engine']:7.1f} | {r['rss_start']:7.1f} {r['rss_max']:7.1f} {r['rss_growth']:+8.1f} | {r['load']}"
         )
@@ -333,6 +375,18 @@ def main(argv: list[str] | None = None) -> int:
             marks = "  ".join(f"{m:4.1f} min {v:6.1f}" for m, v in r["rss_timeline"])
             print(f"  2x{r['odr']:.0f} Hz RSS MiB, mean of each sixth of the run up to: {marks}")
     print("engine: the decoder+estimator+coverage alone on the same stream in 10 ms chunks (offline), the floor under 'daemon'")
+    if len(a.lags) > 1 and None not in a.lags:
+        lags = sorted(set(a.lags))
+        for odr in a.rates:
+            same = [r for r in rows if r["odr"] == odr]
+            base = same[0]
+            for r in same[1:]:
+                print(f"  2x{odr:.0f} Hz: smooth_lag_s {r['lag']:g} adds {r['cpu'] - base['cpu']:+.1f} % of a core to the daemon, "
+                      f"{r['engine'] - base['engine']:+.1f} % to the engine (against {base['lag']:g} s, same run)")
+            cost = engine_lag_cost(odr, lags, scenario=a.scenario)
+            print(f"  2x{odr:.0f} Hz, engines fed in turn in one process (60 s of stream, 10 ms chunks): "
+                  + ", ".join(f"lag {lag:g} s {v:.1f} % ({v - cost[lags[0]]:+.2f})" for lag, v in cost.items())
+                  + f" of a core; load {machine_load()}")
     print("goals: pipeline p99 <= 10 ms; <= 25 % of one core at 2x1600 Hz; <= 120 MB resident (read as MiB), no growth")
     for r in rows:
         verdict = []

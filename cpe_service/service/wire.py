@@ -23,6 +23,24 @@ key                kind         schema / payload
 ``coverage/grid``  queryable    ``cpe.grid/1``: the whole coverage grid
 ``control``        queryable    request ``cpe.control/1``, reply ``cpe.control-result/1``
 =================  ===========  ==================================================
+
+Pose record (``cpe.pose/1``): the fields of CONVENTIONS "Pose record" plus
+``on_pipe``, ``scanning``, ``track``, ``rates_hz`` (``cpe_service.records``).
+``flags`` name why a pose is not ``ok`` (docs/estimation.md, the reporter) and
+what produced it.  Two flags never appear on the live ``pose`` key, which is
+causal (each pose published once, as estimated, ``seq`` and ``t_s`` increasing):
+
+* ``smoothed``: the estimate and its sigma come from the RTS smoother, with
+  data after the pose's ``t_s`` (``cpe process --smooth``; the live coverage
+  map paints such poses ``coverage.smooth_lag_s`` later);
+* ``backfill``: a pose between the contact and the acquisition of a placement,
+  carried back from the acquired pose by the gyroscope; in ``cpe process
+  --smooth``'s file it stands in place of the ``lost`` pose published at that
+  instant (and takes its ``seq``; before the first placement, the numbers
+  before the first published pose's, counting back from -1).
+
+Both are in files written after the fact and in what the coverage map paints
+(docs/coverage.md "What the map paints").
 """
 
 from __future__ import annotations
