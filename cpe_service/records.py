@@ -67,6 +67,9 @@ EVENT_NAMES: frozenset[str] = frozenset(
         "overlap_warning",
         "drift_warning",
         "incline_mismatch",
+        "integrity",
+        "reacquired",
+        "refused",
     }
 )
 

@@ -262,7 +262,8 @@ def test_wrong_configured_incline_is_flagged_after_a_sweep():
     assert eng.estimator.stats["incline_estimate_deg"] == pytest.approx(4.0, abs=0.3)
     said = [e for e in ev if e["event"] == "incline_mismatch"]
     assert len(said) == 1 and said[0]["configured_deg"] == 0.0 and said[0]["estimated_deg"] == pytest.approx(4.0, abs=0.3)
-    assert "incline_mismatch" in poses[-1]["flags"] and poses[-1]["quality"] == "degraded"
+    # the configured pipe axis is 4 deg off the true one: the model does not hold, the pose is not "ok"
+    assert "incline_mismatch" in poses[-1]["flags"] and poses[-1]["quality"] in ("degraded", "lost")
     tree = config_tree(heading_hint_deg=90.0)
     tree["pipe"]["incline_deg"] = 4.0
     poses, _, eng = run(build_stream(spec), tree)

@@ -222,3 +222,85 @@ def test_an_axial_push_raises_the_acceleration_though_f_stays_g():
         nm.observe(update(readings={0: f, 1: f @ MOUNTS[1]}), axis)
     assert abs(nm.mag_ema) < 0.01
     assert nm.accel_var(update(), 0.0) > 50 * rest
+
+
+# --------------------------------------------------------------------------- integrity
+
+from cpe_service.estimation.integrity import IntegrityMonitor, OrientationCheck  # noqa: E402
+
+
+def _run_monitor(mon, n, nis=None, off=None, sigma=0.1 * DEG, tilt=0.0, turn=None, omega=0.0):
+    v = None
+    for _ in range(n):
+        v = mon.step(nis, off, sigma, 0.0, tilt, turn, omega)
+    return v
+
+
+def test_integrity_is_quiet_when_the_innovations_fit():
+    rng = np.random.default_rng(0)
+    mon = IntegrityMonitor(100.0, G)
+    for _ in range(300):
+        v = mon.step((float(rng.chisquare(6)), 6, True), float(rng.normal(0, 0.1 * DEG)), 0.1 * DEG, 0.0)
+        assert v.state == "ok" and v.causes == [] and v.cov_scale == 1.0
+
+
+def test_innovations_larger_than_their_covariance_widen_sigma_then_lose_the_pose():
+    mon = IntegrityMonitor(100.0, G)
+    v = _run_monitor(mon, 60, nis=(30.0, 6, True))
+    assert v.state == "degraded" and v.causes == ["inconsistent"] and v.cov_scale == pytest.approx(5.0)
+    v = _run_monitor(mon, 60, nis=(90.0, 6, True))
+    assert v.state == "lost" and v.cov_scale == pytest.approx(15.0)
+    # gated updates do not count as innovations, but most of a window gated is inconsistent
+    mon.reset()
+    v = _run_monitor(mon, 60, nis=(1e6, 6, False))
+    assert v.causes == ["inconsistent"] and v.cov_scale == 1.0
+
+
+def test_a_rotation_the_pipe_model_cannot_make_is_off_model_and_fast_ones_lose_the_pose():
+    mon = IntegrityMonitor(100.0, G)
+    v = _run_monitor(mon, 60, off=1.0 * DEG)
+    assert v.state == "degraded" and v.causes == ["off_model"]
+    v = _run_monitor(mon, 60, off=20.0 * DEG)
+    assert v.state == "lost"
+    # the window forgets the rotation in WINDOW_S, then the verdict holds for HOLD_S
+    v = _run_monitor(mon, 75, off=0.0)
+    assert v.causes == ["off_model"] and v.state == "degraded"
+    v = _run_monitor(mon, 50, off=0.0)
+    assert v.causes == [] and v.state == "ok"
+
+
+def test_a_held_tilt_widens_sigma_beyond_the_filters_own():
+    mon = IntegrityMonitor(100.0, G)
+    v = mon.step(None, 0.0, 0.1 * DEG, 0.0, 0.5 * DEG, None, None, pose_std=0.2 * DEG)
+    assert v.causes == []  # within three of the filter's sigma
+    v = mon.step(None, 0.0, 0.1 * DEG, 0.0, 3.0 * DEG, None, None, pose_std=0.2 * DEG)
+    assert v.causes == ["off_model"]
+    assert math.sqrt(v.cov_add) == pytest.approx(IntegrityMonitor.TILT_GAIN * 2.4 * DEG)
+
+
+def test_a_rock_about_a_contact_line_is_told_from_a_turn_about_the_pipe_axis():
+    a_pred = np.array([0.0, 0.3, 0.0])  # the turning acceleration the pipe model predicts
+    felt = IntegrityMonitor(100.0, G)
+    v = _run_monitor(felt, 60, turn=(a_pred, np.zeros(3), 5 * DEG))  # the filter found none unexplained
+    assert v.causes == []
+    rock = IntegrityMonitor(100.0, G)
+    v = _run_monitor(rock, 60, turn=(a_pred, -0.9 * a_pred, 5 * DEG), omega=0.1)  # cancelled: not felt
+    assert v.causes == ["off_model"] and rock.rock > 1.0 * DEG and v.cov_add > 0
+    # rocked back to where it began: cleared
+    v = _run_monitor(rock, 60, turn=(a_pred, np.zeros(3), 0.0), omega=0.1 - 2.5 * DEG + 0.2 * DEG)
+    v = _run_monitor(rock, 60, turn=(a_pred, np.zeros(3), 0.0), omega=rock._rock_ref if rock._rock_ref else 0.0)
+    assert rock.rock == 0.0
+
+
+def test_the_gyro_carried_orientation_meets_the_filters_again():
+    from cpe_service.contact.geometry import rot_x
+
+    chk = OrientationCheck(30.0)
+    assert chk.step(np.zeros(3), DT, np.eye(3)) == 0.0
+    w = np.array([0.0, 0.2, 0.0])  # the body turns about y, the filter's pose does not follow
+    for _ in range(50):
+        ang = chk.step(w, DT, np.eye(3))
+    assert ang == pytest.approx(0.1, rel=0.05)  # 0.2 rad/s for 0.5 s, a little pulled back
+    for k in range(50):  # both turn about x: no difference appears
+        ang2 = chk.step(np.array([0.3, 0.0, 0.0]), DT, rot_x(0.3 * DT * (k + 1)))
+    assert ang2 < ang + 0.01

@@ -107,6 +107,14 @@ def _hx(sensors):
     return hx
 
 
+def _centre_ut(sigmas, wm, wc, noise_cov=None, mean_fn=None, residual_fn=None):
+    """filterpy's unscented transform, but the centre point as the predicted reading."""
+    from filterpy.kalman import unscented_transform
+
+    _, cov = unscented_transform(sigmas, wm, wc, noise_cov)
+    return sigmas[0], cov
+
+
 @pytest.mark.parametrize("sigma", ["grid", "merwe"])
 @pytest.mark.parametrize("sensors", [(0, 1), (0,), (1,)])
 @pytest.mark.parametrize("estimate", [True, False])
@@ -121,9 +129,10 @@ def test_update_matches_filterpys_ukf_on_the_augmented_state(sensors, estimate, 
         z = _hx(sensors)(fast.x) + rng.normal(0, 0.05, m)
         r = np.diag(rng.uniform(0.01, 0.05, m) ** 2)
         res = fast.update(z, sensors, r, force=True)
-        # the reference: sigma points drawn from the prior, then filterpy's update
+        # the reference: sigma points drawn from the prior, then filterpy's update with the
+        # innovation against the centre point (the spread about the points' mean in S)
         ref.sigmas_f = ref.points_fn.sigma_points(ref.x, ref.P)
-        ref.update(z, R=r)
+        ref.update(z, R=r, UT=_centre_ut)
         if estimate:
             x_ref, p_ref = ref.x, ref.P
         else:  # Schmidt: the offsets' gains zero, P = P - K'Pzx - PxzK'^T + K'SK'^T
@@ -154,7 +163,8 @@ def test_predict_matches_filterpys_ukf_on_the_augmented_state(with_gyro):
         ref = _augmented_ukf(fx, _hx((0, 1)))
         ref.x, ref.P = x0.copy(), p0.copy()
         ref.Q = q
-        assert np.all(np.linalg.eigvalsh(q) >= -1e-15)
+        ev = np.linalg.eigvalsh(q)
+        assert ev.min() >= -1e-12 * ev.max()  # positive semi-definite
         ref.predict(dt=dt)
         np.testing.assert_allclose(residual_x(fast.x, ref.x), 0.0, atol=1e-10)
         np.testing.assert_allclose(fast.P, ref.P, atol=1e-12, rtol=1e-8)

@@ -37,6 +37,7 @@ from .averaging import Averager, Bins
 from .encoders import EncoderTracker
 from .health import SENSOR_NAMES, RateCounter, SensorHealth
 from .incline import InclineEstimator
+from .integrity import IntegrityMonitor, OrientationCheck, Verdict
 from .model import bias_floor
 from .noise import NoiseModel
 from .report import PoseReporter
@@ -116,6 +117,9 @@ class Estimator:
         # temperature: the calibration's (None: not recorded), the last update's
         self.cal_temp_c = {i: config.sensors[SENSOR_NAMES[i]].calibration_temp_c for i in self.sensor_ids}
         self._temp_prev: dict[int, float] = {}
+        self.integrity = IntegrityMonitor(self.rate_hz, self.g)
+        self.orientation = OrientationCheck(IntegrityMonitor.TILT_TAU_S)
+        self._integrity_key: tuple | None = None
         self.reporter = PoseReporter(
             p, self.sensor_ids, self.encoders, self.incline, config["display"]["clock_view"] == "upstream", self.stats
         )
@@ -294,6 +298,7 @@ class Estimator:
             self._bias_stats()
         self.noise.observe(u, tr.filter.rate_map.matrix(float(tr.filter.x[1]))[0][:, 0] if tr.on_pipe else None)
         tr.step(u, events, flags, self._temperature(u))
+        verdict = self._integrity_step(t_s, events)
 
         if self._still_capture_pending:
             self._still_capture_pending = False
@@ -303,7 +308,35 @@ class Estimator:
         if not self.tracker.placed_once:
             return None
         self.reporter.rates = self.rates.rates
-        return self.reporter.pose(t_s, self.tracker, u.usable, flags, self._no_accel_s, events)
+        return self.reporter.pose(t_s, self.tracker, u.usable, flags, self._no_accel_s, events, verdict)
+
+    def _integrity_step(self, t_s: float, events: list[dict[str, Any]]) -> Verdict:
+        """The integrity monitor on this update (on the pipe), and its ``integrity`` event
+        whenever its verdict (state and causes) changes."""
+        tr = self.tracker
+        if tr.state in (TrackState.TRACKING, TrackState.DEGRADED):
+            off = tr.last_off
+            x = tr.filter.x
+            w = None if tr.last_w_body is None else tr.last_w_body
+            tilt = self.orientation.step(w, self.dt, body_rotation(x[1], x[0], tr.probe, tr.pipe))
+            verdict = self.integrity.step(
+                tr.last_nis, None if off is None else off[0], 0.0 if off is None else off[1], self.noise.mag_ema, tilt,
+                tr.last_turn, float(x[0]), math.sqrt(max(float(tr.filter.P[0, 0] + tr.filter.P[1, 1]), 0.0)),
+            )
+        else:
+            self.integrity.reset()
+            self.orientation.reset()
+            verdict = self.integrity.verdict
+        key = (verdict.state, tuple(verdict.causes))
+        if key != self._integrity_key and (self._integrity_key is not None or verdict.state != "ok"):
+            events.append(make_event(
+                t_s, "integrity", state=verdict.state, causes=list(verdict.causes),
+                nis_ratio=None if math.isnan(verdict.nis_ratio) else round(verdict.nis_ratio, 3),
+                off_model_dps=round(verdict.off_model_dps, 3), tilt_deg=round(verdict.tilt_deg, 3),
+                sigma_scale=round(math.sqrt(verdict.cov_scale), 3),
+            ))
+        self._integrity_key = key
+        return verdict
 
     def _gather(self, b: Bins, k: int, t_s: float, dt: float) -> UpdateInput:
         health = self.health

@@ -16,11 +16,38 @@ short sliding window (``WINDOW_S``) of updates on the pipe the monitor checks
   chi2(n)`` at 3 sigma, ``q = (n . w)^2 / sigma^2``): the probe rocks, twists,
   slides or is lifted at one end.  The filter itself widens the pose's
   covariance by the rotation it cannot explain (:meth:`.model.PoseFilter.predict`);
+  A rotation off the model that is not undone (a probe rocked onto two
+  contacts and held there, one end held up) leaves no rate to see once it
+  stops, so the monitor also compares the body orientation that the
+  gyroscope alone carries (:class:`OrientationCheck`) with the filter's
+  pipe-model pose, ``R_PB(alpha, omega)``: their angle beyond three of the
+  filter's own angle sigma (``tilt``) is what the pipe model cannot
+  represent of the probe's attitude.  Set down again
+  on three contacts, the two meet again; the carried orientation is pulled
+  towards the filter's over ``TILT_TAU_S`` (the gyro's own drift).  While the
+  tilt is beyond
+  ``TILT_DEG`` the cause stays, and the reported covariance grows by
+  ``(TILT_GAIN tilt)^2`` on both angles (the pipe-model pose that fits a
+  tilted probe's gravity is off by a few times the tilt);
+  A probe rocked about the line through two of its contacts turns much as if
+  it turned about the pipe's axis (a wheel line runs nearly along the axis),
+  so neither the gyroscope nor the tilt tells; but turning about the pipe
+  axis swings the sensors on a lever of the pipe's radius, about a contact
+  line on one of a few centimetres.  The tracker subtracts the turning
+  acceleration the pipe model predicts; where the filter's unexplained
+  acceleration cancels most of it over the window
+  (``sum a_hat . a_pred < -ROCK_SHARE sum |a_pred|^2``, with some turning
+  acceleration and half a degree turned to judge), the rotation is not about
+  the pipe's axis: the
+  clock angle it turned meanwhile (``rock``, kept and forgotten like the
+  tilt; each update's turn counted by the share of its turning acceleration
+  that was not felt) widens the covariance too;
 * ``accelerating``: ``|f| - g`` beyond 0.1 g over the window: the
   accelerometers do not measure gravity (the noise model already trusts them
   less).
 
-Any cause makes the pose ``degraded`` with the cause among its flags; the
+Any cause makes the pose ``degraded`` with the cause among its flags (for
+``HOLD_S`` at least, so that one episode is one verdict); the
 model plainly does not hold (``lost``) when the innovations are ten times
 their bound (``sum NIS / sum dof > 10``) or the rotation the model cannot
 make exceeds ``LOST_OFF_RATE`` on average over the window.  Every change of
@@ -34,6 +61,9 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
+import numpy as np
+
+from .acquisition import _exp_so3
 from .ukf import chi2_quantile
 
 DEG = math.pi / 180.0
@@ -47,6 +77,8 @@ class Verdict:
         state: ``ok``, ``degraded`` or ``lost``.
         causes: the checks that failed (``inconsistent``, ``off_model``, ``accelerating``).
         cov_scale: factor (>= 1) for the reported covariance.
+        cov_add: variance (rad^2) added to both angles of the reported covariance.
+        tilt_deg: the rotation off the model not undone (deg, signed).
         nis_ratio: the window's sum NIS / sum dof (nan without updates).
         off_model_dps: the window's RMS rotation rate about the left-out axis (deg/s).
     """
@@ -54,6 +86,8 @@ class Verdict:
     state: str = "ok"
     causes: list[str] = field(default_factory=list)
     cov_scale: float = 1.0
+    cov_add: float = 0.0
+    tilt_deg: float = 0.0
     nis_ratio: float = math.nan
     off_model_dps: float = 0.0
 
@@ -67,14 +101,23 @@ class IntegrityMonitor:
     """
 
     WINDOW_S = 0.5
+    HOLD_S = 0.5
     Z_SIGMA = 3.0
     LOST_NIS_RATIO = 10.0
     LOST_OFF_RATE = 10.0 * DEG  # rad/s, RMS over the window
     GATED_SHARE = 0.5
     ACCEL_G = 0.1
+    TILT_TAU_S = 30.0
+    ROCK_SHARE = 0.5
+    ROCK_ACCEL = 0.03  # m/s^2, RMS turning acceleration over the window needed to judge
+    ROCK_TURN_DEG = 0.5  # clock angle turned over the window needed to judge
+    TILT_DEG = 0.2
+    TILT_GAIN = 1.5
 
     def __init__(self, rate_hz: float, g: float) -> None:
         self.n_max = max(2, int(round(self.WINDOW_S * rate_hz)))
+        self.hold_n = max(1, int(round(self.HOLD_S * rate_hz)))
+        self.dt = 1.0 / float(rate_hz)
         self.g = float(g)
         self._bounds: dict[int, float] = {}
         self.reset()
@@ -85,6 +128,14 @@ class IntegrityMonitor:
         self._off: deque = deque()  # (q, off_rate^2) per update with a gyro
         # running sums over the window: accepted NIS and dof, gated count, q, rate^2
         self._s = [0.0, 0, 0, 0.0, 0.0]
+        self.tilt = 0.0  # rad
+        self.rock = 0.0  # rad, the clock angle turned about a contact line, not undone
+        self._turn: deque = deque()  # (|a_pred|^2, a_hat . a_pred, omega_dot dt, unfelt share of it)
+        self._ts = [0.0, 0.0, 0.0, 0.0]
+        self._rocking = False
+        self._rock_ref: float | None = None
+        self._hold = 0
+        self._held: list[str] = []
         self.verdict = Verdict()
 
     def _bound(self, dof: int) -> float:
@@ -99,14 +150,24 @@ class IntegrityMonitor:
         off_rate: float | None,
         off_sigma: float,
         mag_err: float,
+        tilt_rad: float = 0.0,
+        turn: tuple[np.ndarray, np.ndarray, float] | None = None,
+        omega: float | None = None,
+        pose_std: float = 0.0,
     ) -> Verdict:
         """One update on the pipe.
 
         Args:
             nis: the accelerometer update's (NIS, dof, accepted), None without one.
-            off_rate: the measured rotation rate about the left-out axis (rad/s), None without a gyro.
+            off_rate: the measured rotation rate about the left-out axis (rad/s, signed), None without a gyro.
             off_sigma: what noise, scale errors and the offset's uncertainty explain of it (rad/s).
             mag_err: ``|f| - g`` smoothed (m/s^2).
+            tilt_rad: the angle between the gyro-carried orientation and the filter's pose (rad).
+            turn: (turning acceleration predicted, unexplained acceleration found (m/s^2, body
+                frame), omega_dot (rad/s)) of the accelerometer update, None without one.
+            omega: the filter's clock angle now (rad).
+            pose_std: the filter's own uncertainty of the orientation, sqrt(P_ww + P_aa) (rad):
+                a tilt within three of it is the filter's error, not the model's.
         """
         s = self._s
         if nis is not None:
@@ -114,6 +175,8 @@ class IntegrityMonitor:
             self._add_nis(nis, 1)
             if len(self._nis) > self.n_max:
                 self._add_nis(self._nis.popleft(), -1)
+        self.tilt = max(0.0, float(tilt_rad) - 3.0 * float(pose_std))
+        rocking = self._rock_step(turn, omega)
         if off_rate is not None:
             e = ((off_rate / max(off_sigma, 1e-12)) ** 2, off_rate**2)
             self._off.append(e)
@@ -146,12 +209,65 @@ class IntegrityMonitor:
                 causes.append("off_model")
                 if off_rms > self.LOST_OFF_RATE:
                     state = "lost"
+        cov_add = 0.0
+        tilt = abs(self.tilt)
+        if tilt > self.TILT_DEG * DEG or rocking or abs(self.rock) > self.TILT_DEG * DEG:
+            if "off_model" not in causes:
+                causes.append("off_model")
+            cov_add = (self.TILT_GAIN * tilt) ** 2 + (self.TILT_GAIN * self.rock) ** 2
         if abs(mag_err) > self.ACCEL_G * self.g:
             causes.append("accelerating")
         if causes and state == "ok":
             state = "degraded"
-        self.verdict = Verdict(state, causes, scale, ratio, math.degrees(off_rms))
+        # a cause holds for HOLD_S after it last fired (one verdict per episode, not per flicker)
+        if causes:
+            self._hold = self.hold_n
+            self._held = list(causes)
+        elif self._hold > 0:
+            self._hold -= 1
+            causes = list(self._held)
+            state = "degraded"
+        self.verdict = Verdict(state, causes, scale, cov_add, math.degrees(self.tilt), ratio, math.degrees(off_rms))
         return self.verdict
+
+    def _rock_step(self, turn: tuple[np.ndarray, np.ndarray, float] | None, omega: float | None) -> bool:
+        """The window's turning-acceleration test; True while the probe rocks.  ``rock`` is
+        the clock angle turned while rocking (the whole window at its onset), forgotten
+        over ``TILT_TAU_S``, and cleared when the clock angle is back where the rocking
+        began (rocked back onto the three contacts)."""
+        self.rock *= math.exp(-self.dt / self.TILT_TAU_S)
+        if turn is None:
+            return self._rocking
+        a_pred, a_hat, wd = turn
+        pp, ap = float(a_pred @ a_pred), float(a_hat @ a_pred)
+        # the share of this update's turn whose turning acceleration was not felt
+        unfelt = min(1.0, max(0.0, -ap / pp)) if pp > 1e-12 else 0.0
+        e = (pp, ap, wd * self.dt, unfelt * wd * self.dt)
+        ts = self._ts
+        self._turn.append(e)
+        for i in range(4):
+            ts[i] += e[i]
+        if len(self._turn) > self.n_max:
+            old = self._turn.popleft()
+            for i in range(4):
+                ts[i] -= old[i]
+        judged = ts[0] > len(self._turn) * self.ROCK_ACCEL**2 and len(self._turn) >= self.n_max // 2
+        # (a rock turns the probe by degrees; a tremor's turns cancel over the window)
+        rocking = judged and ts[1] < -self.ROCK_SHARE * ts[0] and abs(ts[2]) > self.ROCK_TURN_DEG * DEG
+        if rocking and not self._rocking:
+            self.rock += ts[3]  # the window's unfelt clock-angle turn, now known to be a rock
+            if self._rock_ref is None and omega is not None:
+                self._rock_ref = omega - ts[2]
+        elif rocking:
+            self.rock += e[3]
+        if self._rock_ref is not None and omega is not None and not rocking:
+            if abs(math.remainder(omega - self._rock_ref, 2.0 * math.pi)) < self.TILT_DEG * DEG:
+                self._rock_ref = None  # rocked back
+                self.rock = 0.0
+        if abs(self.rock) < 0.1 * self.TILT_DEG * DEG:
+            self._rock_ref = None
+        self._rocking = rocking
+        return rocking
 
     def _add_nis(self, e: tuple[float, int, bool], sign: int) -> None:
         nis, dof, ok = e
@@ -161,3 +277,44 @@ class IntegrityMonitor:
             s[1] += sign * dof
         else:
             s[2] += sign
+
+
+class OrientationCheck:
+    """The body orientation the gyroscope alone carries, against the filter's pose.
+
+    ``R <- R exp([w dt]x)`` with the offset-corrected body rate, then pulled towards
+    the filter's ``R_PB(alpha, omega)`` by ``dt / tau`` of their difference (the gyro
+    drifts; a probe set back on three contacts makes the two agree again).
+
+    Args:
+        tau_s: the pull's time constant (s).
+    """
+
+    def __init__(self, tau_s: float) -> None:
+        self.tau_s = float(tau_s)
+        self.r: np.ndarray | None = None
+        self._n = 0
+
+    def reset(self, r_pb: np.ndarray | None = None) -> None:
+        """Start again at the filter's orientation (a placement), or not at all."""
+        self.r = None if r_pb is None else np.array(r_pb, dtype=float)
+
+    def step(self, w_body: np.ndarray | None, dt: float, r_filter: np.ndarray) -> float:
+        """One update; the angle (rad) between the carried and the filter's orientation."""
+        if self.r is None:
+            self.r = np.array(r_filter, dtype=float)
+            return 0.0
+        r = self.r
+        if w_body is not None:
+            r = r @ _exp_so3(np.asarray(w_body, dtype=float) * dt)
+        # the difference r^T R_f as a rotation vector (small angles), a share of it applied
+        d = r.T @ r_filter
+        v = 0.5 * np.array([d[2, 1] - d[1, 2], d[0, 2] - d[2, 0], d[1, 0] - d[0, 1]])
+        r = r @ _exp_so3(v * min(1.0, dt / self.tau_s))
+        self._n += 1
+        if self._n % 50 == 0:  # re-orthonormalize now and then
+            u, _, vt = np.linalg.svd(r)
+            r = u @ vt
+        self.r = r
+        c = (float(np.trace(r.T @ r_filter)) - 1.0) / 2.0
+        return math.acos(max(-1.0, min(1.0, c)))

@@ -55,7 +55,10 @@ state on the angles,
     Cov(x, h) = A^T P_th,     Pxz = A^T P_th + P H_o^T,
     S = P_hh + H_o A^T P_th + (H_o A^T P_th)^T + H_o P H_o^T + R,
 
-which is what a UKF on the whole augmented state gives (its sigma points along
+and the innovation taken against the reading at the estimate (the centre
+sigma point; the pose's error does not change from update to update, so the
+curvature that shifts the points' mean is not a difference to correct), which
+is what a UKF on the whole augmented state gives (its sigma points along
 the linear states leave ``h`` at the mean angles), at a fraction of the cost:
 ``tests/test_filter_model.py`` checks the two against filterpy's own UKF on
 the augmented state (stock Merwe points for the 5-point set; the grid as a
@@ -91,6 +94,8 @@ GYRO_BIAS = slice(4, 7)
 ACCEL = slice(13, 16)
 #: Its correlation time (s): tremor and the start and stop of a push.
 ACCEL_TAU_S = 0.3
+#: How long (s) a rotation the pipe model cannot make is taken to last (its effect on the pose).
+OFF_MODEL_S = 0.5
 #: Gravity turning by this angle in the sensor frame (rad) decorrelates the offsets by 1/e.
 TURN_RAD = 1.0
 #: The accelerometer offsets' slice of the state, per sensor.
@@ -308,6 +313,8 @@ class PoseFilter:
         from .filterpy_import import filterpy_kalman
 
         self._kf_predict = filterpy_kalman().predict  # filterpy's linear Kalman prediction
+        self.off_sigma = noise.gyro_noise  # what noise and the offset explain of the off-model rate (rad/s)
+        self.off_rate = 0.0  # the last prediction's rate about the left-out axis, offset removed (rad/s)
         self.F = np.eye(DIM_X)
         self.Q = np.zeros((DIM_X, DIM_X))
 
@@ -384,6 +391,8 @@ class PoseFilter:
             g_mat, pinv = self.rate_map.matrix(float(x[ALPHA]))
             u = np.asarray(u, dtype=float)
             w = u - x[GYRO_BIAS]
+            nv = self.rate_map.off_axis(float(x[ALPHA]))
+            self.off_rate = float(nv @ w)  # signed, about the left-out axis
             off = float(np.linalg.norm(w - g_mat @ (pinv @ w)))
             rate = float(np.linalg.norm(w))
             # rates' = G+ (u - b) ; theta' = theta + dt (rates + rates') / 2
@@ -394,9 +403,15 @@ class PoseFilter:
             f[0:2, GYRO_BIAS] = -0.5 * dt * pinv
             f[2:4, 2:4] = 0.0
             f[2:4, GYRO_BIAS] = -pinv
-            # the rate noise: gyro noise, scale error (correlated), and the off-model rate
+            # the rate noise: gyro noise, scale error (correlated), and the rotation the pipe
+            # model cannot make beyond what those and the offset's uncertainty explain: the
+            # pose may change in ways the gyro's projection does not follow, and such a
+            # rotation lasts (counted once per OFF_MODEL_S, not as white noise)
             var_u = n.gyro_noise**2 + n.scale_corr_updates * (n.gyro_scale_error * rate) ** 2
-            qr = var_u * (pinv @ pinv.T) + off**2 * np.eye(2)
+            expected = var_u + float(nv @ self.P[GYRO_BIAS, GYRO_BIAS] @ nv)
+            excess = max(0.0, off * off - 9.0 * expected)
+            self.off_sigma = math.sqrt(expected)
+            qr = var_u * (pinv @ pinv.T) + (OFF_MODEL_S / dt) * excess * np.eye(2)
             q[0:2, 0:2] = 0.25 * dt * dt * qr
             q[0:2, 2:4] = q[2:4, 0:2] = 0.5 * dt * qr
             q[2:4, 2:4] = qr
@@ -490,7 +505,10 @@ class PoseFilter:
         s_mat = p_hh + c_lh + c_lh.T + h_lin @ p_hl + r_mat
         if self.nonlinear_updates > 1.0:
             s_mat = s_mat + (self.nonlinear_updates - 1.0) * self.interaction_cov(h)
-        y = np.asarray(z, dtype=float) - (h_mean + h_lin @ x)
+        # the innovation against the reading at the estimate, not the sigma points' mean:
+        # the pose's error is the same from one update to the next, so the curvature that
+        # shifts the mean over the prior is no offset to correct for (the spread stays in S)
+        y = np.asarray(z, dtype=float) - (h[0] + h_lin @ x)
         return self._correct(y, p_xz, s_mat, force)
 
     def interaction_cov(self, h: np.ndarray) -> np.ndarray:

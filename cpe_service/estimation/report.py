@@ -1,11 +1,15 @@
 """Pose records from the tracking state: the reported pose, its sigma, quality and flags.
 
 Quality: ``lost`` off the pipe (flag ``lifted``), without accelerometer data
-for ``lost_after_s`` (``no_accel``) or with the clock angle's sigma above
-``lost_std_deg`` (``uncertain``); ``degraded`` when a sensor is out
-(``one_sensor`` or ``s<i>_<fault>``), a sample saturated, no gyro, a data gap,
-the readings gated for more than 0.1 s (``motion``) or the incline does not
-match the configured one (``incline_mismatch``); ``ok`` otherwise.
+for ``lost_after_s`` (``no_accel``), with the clock angle's sigma above
+``lost_std_deg`` (``uncertain``) or when the integrity monitor finds the
+model plainly not holding; ``degraded`` when a sensor is out (``one_sensor``
+or ``s<i>_<fault>``), a sample saturated, no gyro, a data gap, the readings
+gated for more than 0.1 s (``motion``), the incline does not match the
+configured one (``incline_mismatch``) or the integrity monitor raises a cause
+(``inconsistent``, ``off_model``, ``accelerating``: :mod:`.integrity`, which
+also widens the reported covariance); ``ok`` otherwise.  The covariance is the
+filter's (:mod:`.model`), no floor added.
 """
 
 from __future__ import annotations
@@ -18,6 +22,7 @@ import numpy as np
 from ..records import make_event, make_pose
 from .encoders import EncoderTracker
 from .incline import InclineEstimator
+from .integrity import Verdict
 from .tracking import Tracker
 
 DEG = math.pi / 180.0
@@ -59,9 +64,13 @@ class PoseReporter:
 
     def pose(
         self, t_s: float, tracker: Tracker, usable: tuple[int, ...], flags: list[str], no_accel_s: float,
-        events: list[dict[str, Any]],
+        events: list[dict[str, Any]], verdict: Verdict | None = None,
     ) -> dict[str, Any]:
-        """The pose record of this update (and the ``incline_mismatch`` event, once)."""
+        """The pose record of this update (and the ``incline_mismatch`` event, once).
+
+        Args:
+            verdict: the integrity monitor's on this update: its causes become flags, its
+                state lowers the quality, its scale widens the covariance."""
         f = tracker.filter
         quality = "ok"
         if not tracker.on_pipe:
@@ -75,12 +84,18 @@ class PoseReporter:
         # the reported covariance is the filter's: the accelerometer and gyro offsets are
         # states of the model, so what they leave is already in it
         cov = f.P[:2, :2].copy()
+        if verdict is not None and verdict.causes:
+            flags.extend(verdict.causes)
+            cov *= verdict.cov_scale
+            cov += np.eye(2) * verdict.cov_add
         omega_std = math.sqrt(cov[0, 0])
         if no_accel_s > float(self.p["lost_after_s"]):
             flags.append("no_accel")
             quality = "lost"
         elif omega_std > float(self.p["lost_std_deg"]) * DEG:
             flags.append("uncertain")
+            quality = "lost"
+        elif verdict is not None and verdict.state == "lost":
             quality = "lost"
         rep = self.incline.report()
         if rep.incline_rad is not None:
@@ -97,7 +112,7 @@ class PoseReporter:
                     ))
         in_doubt = (
             len(usable) < len(self.sensor_ids) or "saturated" in flags or "no_gyro" in flags or "data_gap" in flags
-            or tracker.gated_s > 0.1 or "incline_mismatch" in flags
+            or tracker.gated_s > 0.1 or "incline_mismatch" in flags or (verdict is not None and verdict.state != "ok")
         )
         tracker.mark(in_doubt)
         if quality == "ok" and in_doubt:

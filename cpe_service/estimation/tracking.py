@@ -38,7 +38,7 @@ from ..errors import EstimationError, GeometryError
 from ..records import make_event
 from .acquisition import Acquirer, OrientationCarrier, rotation_angle
 from .incline import InclineEstimator
-from .model import OFFSETS, ModelNoise, PoseFilter
+from .model import ACCEL, OFFSETS, ModelNoise, PoseFilter
 from .noise import NoiseModel
 from .stillness import StillWindow
 from .ukf import wrap_pi
@@ -165,6 +165,7 @@ class Tracker:
         self.incline = incline
         self.stats = stats
         self.machine = StateMachine()
+        self.reacquire_reason: str | None = None  # the trigger that asked for the re-acquisition
         self.placed_once = False
         self.placed_t_s = 0.0
         self.carrier: OrientationCarrier | None = None
@@ -173,10 +174,14 @@ class Tracker:
         self.settle: deque = deque(maxlen=max(1, int(round(params["settle_s"] * params["rate_hz"]))))
         self.gated_s = 0.0
         self.off_angle = 0.0
-        self.last_off_rate = 0.0  # rad/s, the last update's rotation the pipe model cannot make
-        self.last_nis: tuple[float, int] | None = None  # the last accelerometer update's (NIS, dof)
+        self.last_w_body: np.ndarray | None = None  # the last update's body rate, offset removed (rad/s)
+        # the last update's (turning acceleration predicted, unexplained acceleration found, omega_dot)
+        self.last_turn: tuple[np.ndarray, np.ndarray, float] | None = None
+        self.last_off: tuple[float, float] | None = None  # the last update's off-model rate and its sigma (rad/s)
+        self.last_nis: tuple[float, int, bool] | None = None  # the last accelerometer update's (NIS, dof, accepted)
         self._wd_prev: float | None = None  # previous omega_dot, rad/s
         self._wdd = 0.0  # omega_ddot smoothed over 30 ms, rad/s^2
+        self._turn_var = 0.0  # variance of the turning acceleration's compensation error ((m/s^2)^2)
         p = params
         self.model_noise = ModelNoise(
             gyro_noise=p["gyro_noise_dps"] * DEG,
@@ -238,7 +243,7 @@ class Tracker:
         self.build(self.probe, pipe)
         if self.on_pipe:
             self.carrier = carried
-            self.machine.fire(Trigger.PIPE_CHANGED)
+            self._reacquire(Trigger.PIPE_CHANGED)
 
     def current_rotation(self) -> np.ndarray | None:
         """R_PB now: the filter's on the pipe, the carried one off it, None before the first placement."""
@@ -270,7 +275,7 @@ class Tracker:
         turned, by up to 10 deg/s of the gap (at least 1 deg) as far as anyone knows."""
         if gap_s > float(self.p["reacquire_after_s"]) and self.on_pipe:
             self.carrier = self.carrier_from_filter(min_std_rad=max(1.0, 10.0 * gap_s) * DEG)
-            self.machine.fire(Trigger.DATA_GAP)
+            self._reacquire(Trigger.DATA_GAP)
 
     def still_windows(self, windows: list[StillWindow]) -> None:
         """Finished still windows: each accepted one measures the gyro offset, unless it
@@ -293,6 +298,11 @@ class Tracker:
         if self.state is TrackState.REACQUIRING:
             if self._try_acquire(u, events, carried=None if self.carrier is None else self.carrier.r_pb):
                 self.machine.fire(Trigger.REACQUIRED)
+                x = self.filter.x
+                events.append(make_event(
+                    u.t_s, "reacquired", reason=self.reacquire_reason or "unknown",
+                    omega_deg=round(math.degrees(x[0]) % 360.0, 3), alpha_deg=round(math.degrees(x[1]), 3),
+                ))
             else:
                 self.machine.fire(Trigger.REACQUIRE_FAILED)
         if not self.on_pipe:
@@ -304,9 +314,7 @@ class Tracker:
             w_body = u.w_body
             if self.carrier is not None and w_body is not None:
                 self.carrier.rotate(w_body, self.dt)
-            rate = u.rate
-            # calm enough to average for acquisition (a hand's tremor is allowed)
-            if u.usable and rate < 30 * DEG and u.mag_err < 0.15 * self.g and u.vib < 0.5:
+            if self._calm(u):
                 self.settle.append(dict(u.readings))
             else:
                 self.settle.clear()
@@ -317,10 +325,27 @@ class Tracker:
         else:
             self._track(u, events, flags, dtemp_k)
 
+    def _reacquire(self, trigger: Trigger) -> None:
+        """Ask for a re-acquisition at the next update (the reason goes into its event)."""
+        if self.machine.fire(trigger) is TrackState.REACQUIRING:
+            self.reacquire_reason = trigger.value
+
     def mark(self, in_doubt: bool) -> None:
         """The pose of this update is in doubt (degraded) or not."""
         if self.state in (TrackState.TRACKING, TrackState.DEGRADED):
             self.machine.fire(Trigger.SUSPECT if in_doubt else Trigger.CLEARED)
+
+    def _calm(self, u: UpdateInput) -> bool:
+        """Calm enough to average for an acquisition.  With the contact switch closed a
+        hand's tremor is allowed (the switch says the probe rests on the pipe).  Without
+        one, nothing but the readings says the probe was put down, and a probe still
+        moving in the hand reads a tilt that its acceleration makes: held nearly still
+        (``|f| - g`` under 2 % of g, little vibration, the body rate under 5 deg/s)."""
+        if not u.usable:
+            return False
+        if self.contact == 1:
+            return u.rate < 30 * DEG and u.mag_err < 0.15 * self.g and u.vib < 0.5
+        return u.rate < 5 * DEG and u.mag_err < 0.02 * self.g and u.vib < 0.05
 
     def _can_place(self, t_s: float) -> bool:
         """Time to (re)acquire: the probe rests on the pipe and the settle window
@@ -346,7 +371,6 @@ class Tracker:
             return False
         f = self.filter
         on_pipe = self.on_pipe
-        elapsed = self.carrier.elapsed_s if self.carrier is not None else 0.0
         carried_std = self.carried_std()
         readings = dict(u.readings)
         # the reading's error now: noise, vibration, |f| - g, jitter
@@ -376,8 +400,9 @@ class Tracker:
             # pose on the pipe; but the gyroscope carried its orientation: on the
             # pipe the two agree.
             mismatch = rotation_angle(body_rotation(alpha, omega, self.probe, self.pipe), carried)
-            # (a tolerance for the in-air test, wider than the carried orientation's sigma)
-            if mismatch > max(8.0 * DEG, 3.0 * (1.0 + 0.5 * elapsed) * DEG):
+            # three sigma of the carried orientation (its sigma grows with the time and the
+            # angle carried), and 2 deg for the pipe model itself, at least 5 deg
+            if mismatch > max(5.0 * DEG, 3.0 * carried_std + 2.0 * DEG):
                 self.stats["placements_refused"] += 1
                 return False
         # the prior: the heading as carried (or the hint), at most 20 deg (the sigma
@@ -450,19 +475,26 @@ class Tracker:
         p = self.p
         dt = u.dt
         self.last_nis = None
+        self.last_off = None
+        self.last_w_body = None
+        self.last_turn = None
         rate_now = 0.0 if u.w_body is None else u.rate
         try:
-            off = f.predict(dt, u.gyro_common, dtemp_k, self._gravity_turn(u), self.noise.accel_var(u, rate_now))
+            off = f.predict(
+                dt, u.gyro_common, dtemp_k, self._gravity_turn(u), self.noise.accel_var(u, rate_now) + self._turn_var
+            )
         except GeometryError:
-            self.machine.fire(Trigger.FILTER_ERROR)
+            self._reacquire(Trigger.FILTER_ERROR)
             return
-        self.last_off_rate = off
+        if u.gyro_common is not None:
+            self.last_off = (f.off_rate, f.off_sigma)
         # off-model rotation (lift, tilt): leaky integral of the rate the pipe model cannot make
         self.off_angle = self.off_angle * math.exp(-dt / 0.5) + off * dt
         if self.contact != 1 and self.off_angle > float(p["off_model_deg"]) * DEG:
             events.append(self.lift(u.t_s, "off_model"))
             return
         w_body = None if u.gyro_common is None else u.gyro_common - f.x[4:7]
+        self.last_w_body = w_body
         rate = 0.0 if w_body is None else float(np.linalg.norm(w_body))
         if w_body is not None:
             # the body cannot turn about the axis the pipe model leaves out: what the gyros
@@ -486,15 +518,22 @@ class Tracker:
             self._wdd = 0.0
         self._wd_prev = wd if w_body is not None else None
         a_b = f.rate_map.turning_accel(float(f.x[1]), wd, self._wdd, self.lever_m)
+        # what the compensation may miss: half the tangential part (omega_ddot from a
+        # differentiated, smoothed gyro lags a jerk and carries the gyro's noise, a hand's
+        # tremor too) and a tenth of the centripetal one
+        q = self.pipe.radius_m + float(np.linalg.norm(self.lever_m))
+        self._turn_var = (0.5 * self._wdd * q) ** 2 + (0.1 * wd * wd * q) ** 2
         z = np.concatenate([u.readings[s] - a_b @ self.mounts[s] for s in usable])
         r_mat = self.noise.measurement_cov(u)
         self.stats["updates"] += 1
         try:
             res = f.update(z, usable, r_mat)
         except (GeometryError, np.linalg.LinAlgError):
-            self.machine.fire(Trigger.FILTER_ERROR)
+            self._reacquire(Trigger.FILTER_ERROR)
             return
-        self.last_nis = (res.nis, res.dof)
+        self.last_nis = (res.nis, res.dof, res.accepted)
+        # the turning acceleration predicted and the unexplained acceleration the filter found
+        self.last_turn = (a_b, f.x[ACCEL].copy(), float(f.x[2]))
         if res.accepted:
             self.stats["accepted"] += 1
             self.gated_s = 0.0
@@ -507,5 +546,5 @@ class Tracker:
                 # whose variance is then no measure of its error: its heading is carried
                 # with 10 deg at least (where gravity sees the heading the readings decide)
                 self.carrier = self.carrier_from_filter(min_std_rad=10.0 * DEG)
-                self.machine.fire(Trigger.DIVERGED)
+                self._reacquire(Trigger.DIVERGED)
                 flags.append("reacquired")
