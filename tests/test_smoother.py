@@ -38,12 +38,15 @@ def _run_segment(n: int, omega: float, alpha: float, rate_dps=(5.0, -3.0, 1.0), 
     hist = FilterHistory(None, 100.0)
     hist.start(pf.consider)
     hist.tail(0.0, pf.x.copy(), pf.P.copy())
+    hist.raw = []  # the links as recorded (the history keeps them reduced)
     fs, qs = [], []
     u = np.radians(rate_dps)
     for k in range(n):
         x0, p0 = pf.x.copy(), pf.P.copy()
         pf.predict(0.01, u + (rng.normal(0, 0.1 * DEG, 3) if gyro_noise else 0.0), turn_rad=0.001)
-        hist.link(0.01 * k, x0, p0, pf.x.copy(), pf.P.copy(), pf.cross_covariance())
+        link = (0.01 * k, x0, p0, pf.x.copy(), pf.P.copy(), pf.cross_covariance())
+        hist.link(*link)
+        hist.raw.append(link)
         fs.append(pf.F.copy())
         qs.append(pf.Q.copy())
         z = pf.measure(pf.x[None, :2], (0, 1))[0] + rng.normal(0, 0.05, 6)
@@ -54,7 +57,7 @@ def _run_segment(n: int, omega: float, alpha: float, rate_dps=(5.0, -3.0, 1.0), 
 
 def _stacked(hist):
     seg = hist._segments[0]
-    t, x, p, xp, pp, c = seg.arrays()
+    t, x, p, xp, pp, c = (np.array(v) for v in zip(*hist.raw))
     return (t, x, p, xp, pp, c), np.concatenate([x, seg.tail[1][None]]), np.concatenate([p, seg.tail[2][None]])
 
 
@@ -189,9 +192,8 @@ def test_ring_keeps_the_same_smoothed_values_as_the_whole_segment():
     ring = FilterHistory(0.2, 100.0)  # 22 links
     seg = full._segments[0]
     ring.start()
-    t, x, p, xp, pp, c = seg.arrays()
-    for i in range(len(t)):
-        ring.link(t[i], x[i], p[i], xp[i], pp[i], c[i])
+    for link in full.raw:
+        ring.link(*link)
     ring.tail(*seg.tail)
     a, b = full.smooth(), ring.smooth()
     assert len(b) == 23 and len(a) == 61

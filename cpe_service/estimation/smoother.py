@@ -51,6 +51,21 @@ ANGLES = (0, 1)
 BLOCK = 1024
 
 
+def gain(p: np.ndarray, p_prior: np.ndarray, cross: np.ndarray, consider: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
+    """The smoother gain of links and what the covariance recursion keeps of them, for
+    (..., n, n) stacks: ``G = C (P^-)^-1`` (consider rows zero) and
+    ``M = P - G P^- G^T`` (= ``P - G C^T`` without consider states), so that
+    ``P_k^s = M_k + G_k P_{k+1}^s G_k^T``."""
+    # solve P^- G^T = C^T (P^- symmetric)
+    g = np.swapaxes(np.linalg.solve(p_prior, np.swapaxes(cross, -1, -2)), -1, -2)
+    if consider:
+        g[..., list(consider), :] = 0.0
+        m = p - g @ p_prior @ np.swapaxes(g, -1, -2)
+    else:
+        m = p - g @ np.swapaxes(cross, -1, -2)
+    return g, m
+
+
 def rts(
     x: np.ndarray,
     p: np.ndarray,
@@ -75,20 +90,31 @@ def rts(
     Returns:
         (xs (N+1, n), ps (N+1, n, n)): the smoothed states and covariances, the last row the tail's.
     """
-    n_links, dim = x.shape if x.ndim == 2 else (0, len(x_last))
+    if x.ndim != 2 or not len(x):
+        return backward(np.empty((0, len(x_last))), np.empty((0, len(x_last))), np.empty((0,) + p_last.shape),
+                        np.empty((0,) + p_last.shape), x_last, p_last, angles)
+    g, m = gain(p, p_prior, cross, consider)
+    return backward(x, x_prior, g, m, x_last, p_last, angles)
+
+
+def backward(
+    x: np.ndarray,
+    x_prior: np.ndarray,
+    gains: np.ndarray,
+    m: np.ndarray,
+    x_last: np.ndarray,
+    p_last: np.ndarray,
+    angles: tuple[int, ...] = ANGLES,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The RTS backward pass over links reduced by :func:`gain`: from the last posterior
+    ``(x_N, P_N)``, ``x_k^s = x_k (+) G_k (x_{k+1}^s (-) x_{k+1}^-)`` and
+    ``P_k^s = M_k + G_k P_{k+1}^s G_k^T``.  Returns (xs (N+1, n), ps (N+1, n, n))."""
+    n_links = len(x)
+    dim = len(x_last)
     xs = np.empty((n_links + 1, dim))
     ps = np.empty((n_links + 1, dim, dim))
     xs[-1] = x_last
     ps[-1] = p_last
-    if n_links == 0:
-        return xs, ps
-    # G_k = C_{k+1} (P_{k+1}^-)^-1, all at once: solve P^- G^T = C^T (P^- symmetric)
-    gains = np.linalg.solve(p_prior, np.swapaxes(cross, 1, 2)).swapaxes(1, 2)
-    if consider:
-        gains[:, list(consider), :] = 0.0
-    # P_k^s = P_k + G_k (P_{k+1}^s - P_{k+1}^-) G_k^T = M_k + G_k P_{k+1}^s G_k^T with
-    # M_k = P_k - G_k P_{k+1}^- G_k^T = P_k - G_k C_{k+1}^T (consider rows of G zero: the same)
-    m = p - gains @ np.swapaxes(cross, 1, 2) if not consider else p - gains @ p_prior @ np.swapaxes(gains, 1, 2)
     first, rest = (angles[0], angles[1:]) if angles else (None, ())
     pi, two_pi = math.pi, TWO_PI
     for k in range(n_links - 1, -1, -1):
@@ -104,7 +130,8 @@ def rts(
             xk[i] = pi - (pi - xk[i]) % two_pi
         xs[k] = xk
         ps[k] = m[k] + g @ ps[k + 1] @ g.T
-    ps[:-1] = 0.5 * (ps[:-1] + np.swapaxes(ps[:-1], 1, 2))
+    if n_links:
+        ps[:-1] = 0.5 * (ps[:-1] + np.swapaxes(ps[:-1], 1, 2))
     return xs, ps
 
 
@@ -193,41 +220,52 @@ def smoothed_poses(
 
 
 class _Segment:
-    """The links of one stretch of the filter between (re)initialisations."""
+    """The links of one stretch of the filter between (re)initialisations.
+
+    A link is kept reduced to what the backward pass needs (:func:`gain`): its time, the
+    posterior ``x_k``, the prior ``x_{k+1}^-``, the gain ``G_k``, ``M_k`` (its upper triangle)
+    and the posterior's angle covariance (the reporter's part of a pose's sigma is measured
+    against it): 2 n^2 / 2 + n^2 + 2 n + 5 numbers, about 3.4 kB at n = 16.
+    """
 
     def __init__(self, maxlen: int | None, consider: tuple[int, ...]) -> None:
         self.consider = consider
         self.maxlen = maxlen
-        # links: (t_post, x_post, P_post, x_prior, P_prior, C)
+        # links: (t_post, x_post, x_prior, G, M upper triangle, P_post[:2, :2])
         self.links: deque | list = deque(maxlen=maxlen) if maxlen is not None else []
         self.blocks: list[tuple[np.ndarray, ...]] = []  # stacked links (full history)
         self.count = 0  # links recorded (the ring lets the oldest go)
         self.tail: tuple[float, np.ndarray, np.ndarray] | None = None
         self.tail_count = 0  # links recorded when the tail was
+        self._tri: tuple[np.ndarray, np.ndarray] | None = None
 
-    def add(self, link: tuple) -> None:
-        self.links.append(link)
+    def add(self, t_post: float, x, p, x_prior, p_prior, cross) -> None:
+        g, m = gain(p, p_prior, cross, self.consider)
+        if self._tri is None:
+            self._tri = np.triu_indices(len(x))
+        self.links.append((t_post, x, x_prior, g, m[self._tri], p[:2, :2].copy()))
         self.count += 1
         if self.maxlen is None and len(self.links) >= BLOCK:
-            self._stack()
+            self.blocks.append(self._stack(self.links))
+            self.links = []
 
-    def _stack(self) -> None:
-        cols = list(zip(*self.links))
-        self.blocks.append((np.array(cols[0], dtype=float),) + tuple(np.stack(c) for c in cols[1:]))
-        self.links = []
+    @staticmethod
+    def _stack(links) -> tuple[np.ndarray, ...]:
+        cols = list(zip(*links))
+        return (np.array(cols[0], dtype=float),) + tuple(np.stack(c) for c in cols[1:])
 
     def t_last(self) -> float:
         return self.tail[0] if self.tail is not None else -math.inf
 
     def parts(self, t_from: float = -math.inf) -> list[tuple[np.ndarray, ...]]:
         """The links that lead to the tail, those whose posterior is at or after ``t_from`` (s),
-        as consecutive blocks of (t, x, P, x^-, P^-, C) arrays (empty without a tail)."""
+        as consecutive blocks of (t, x, x^-, G, M, P[:2, :2]) arrays (M square again; empty
+        without a tail)."""
         if self.tail is None:
             return []
         parts = list(self.blocks)
         if self.links:
-            cols = list(zip(*self.links))
-            parts.append((np.array(cols[0], dtype=float),) + tuple(np.stack(c) for c in cols[1:]))
+            parts.append(self._stack(self.links))
         # links recorded after the tail dangle: their priors have no posterior (the segment
         # ended right after a prediction)
         drop = self.count - self.tail_count
@@ -245,14 +283,17 @@ class _Segment:
             if parts:
                 first = int(np.searchsorted(parts[0][0], t_from, side="left"))
                 parts[0] = tuple(a[first:] for a in parts[0])
-        return [q for q in parts if len(q[0])]
-
-    def arrays(self, t_from: float = -math.inf) -> tuple[np.ndarray, ...] | None:
-        """:meth:`parts` as one block; None without links."""
-        parts = self.parts(t_from)
-        if not parts:
-            return None
-        return parts[0] if len(parts) == 1 else tuple(np.concatenate(z) for z in zip(*parts))
+        out = []
+        for t, x, xp, g, tri, pf in parts:
+            if not len(t):
+                continue
+            n = x.shape[1]
+            iu, ju = self._tri
+            m = np.empty((len(t), n, n))
+            m[:, iu, ju] = tri
+            m[:, ju, iu] = tri
+            out.append((t, x, xp, g, m, pf))
+        return out
 
 
 class FilterHistory:
@@ -263,8 +304,9 @@ class FilterHistory:
             of them (the fixed-interval smoother of ``cpe process --smooth``).
         rate_hz: the filter's update rate (sizes the ring).
 
-    Memory: each link holds three n x n matrices and three n-vectors (n = the
-    state's size): about 1 kB at n = 6.  The ring holds ``keep_s * rate_hz`` links.
+    Memory: a link is kept reduced to what the backward pass needs (the gain and
+    the covariance recursion's constant term, :func:`gain`): about 3.4 kB at n = 16
+    states.  The ring holds ``keep_s * rate_hz`` links.
     """
 
     def __init__(self, keep_s: float | None, rate_hz: float) -> None:
@@ -287,11 +329,11 @@ class FilterHistory:
 
     def link(self, t_post: float, x_post, p_post, x_prior, p_prior, cross) -> None:
         """One prediction: the posterior (at ``t_post``, s) it started from, the prior it gave
-        and their cross-covariance (copies are the caller's business: arrays are kept)."""
+        and their cross-covariance (the vectors are kept: copies are the caller's business)."""
         seg = self._open
         if seg is None:
             return
-        seg.add((float(t_post), x_post, p_post, x_prior, p_prior, cross))
+        seg.add(float(t_post), x_post, p_post, x_prior, p_prior, cross)
         self.links += 1
 
     def tail(self, t_s: float, x, p) -> None:
@@ -334,10 +376,10 @@ class FilterHistory:
             dim = len(x_next)
             rows = [(np.array([t_tail]), np.asarray(x_next)[None], np.asarray(p_next)[None, :2, :2],
                      np.asarray(p_next)[None, :2, :2])]
-            for t, x, p, xp, pp, c in reversed(seg.parts(t_from)):
-                xs, ps = rts(x, p, xp, pp, c, x_next, p_next, seg.consider)
+            for t, x, xp, g, m, pf in reversed(seg.parts(t_from)):
+                xs, ps = backward(x, xp, g, m, x_next, p_next)
                 x_next, p_next = xs[0], ps[0]
-                rows.append((t, xs[:-1], ps[:-1, :2, :2], p[:, :2, :2]))
+                rows.append((t, xs[:-1], ps[:-1, :2, :2], pf))
             out.extend(reversed(rows))
         if not out:
             return Smoothed.empty(dim)
