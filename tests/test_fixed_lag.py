@@ -82,7 +82,8 @@ def test_the_map_paints_each_pose_after_the_lag_smoothed(run):
         assert np.std(np.diff(sm, 2)) < 0.75 * np.std(np.diff(raw, 2)), key
     # the ring keeps a few tenths of a second of links, not the session
     h = eng.history
-    assert all(len(seg.links) <= seg.maxlen for seg in h._segments) and h._segments[-1].maxlen < 100
+    seg = h._segments[-1]
+    assert seg.maxlen < 100 and not seg.links and len(seg._ring[0]) == seg.maxlen
 
 
 def test_without_the_lag_the_map_paints_what_was_published(run):

@@ -39,7 +39,6 @@ last ``keep_s`` seconds (the fixed-lag smoother of the live map).
 from __future__ import annotations
 
 import math
-from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -231,8 +230,11 @@ class _Segment:
     def __init__(self, maxlen: int | None, consider: tuple[int, ...]) -> None:
         self.consider = consider
         self.maxlen = maxlen
-        # links: (t_post, x_post, x_prior, G, M upper triangle, P_post[:2, :2])
-        self.links: deque | list = deque(maxlen=maxlen) if maxlen is not None else []
+        # links: (t_post, x_post, x_prior, G, M upper triangle, P_post[:2, :2]); a ring (maxlen)
+        # keeps them in preallocated arrays, written round
+        self.links: list = []
+        self._ring: list[np.ndarray] | None = None
+        self._head = 0  # ring: where the next link goes
         self.blocks: list[tuple[np.ndarray, ...]] = []  # stacked links (full history)
         self.count = 0  # links recorded (the ring lets the oldest go)
         self.tail: tuple[float, np.ndarray, np.ndarray] | None = None
@@ -243,9 +245,17 @@ class _Segment:
         g, m = gain(p, p_prior, cross, self.consider)
         if self._tri is None:
             self._tri = np.triu_indices(len(x))
-        self.links.append((t_post, x, x_prior, g, m[self._tri], p[:2, :2].copy()))
+        link = (t_post, x, x_prior, g, m[self._tri], p[:2, :2])
         self.count += 1
-        if self.maxlen is None and len(self.links) >= BLOCK:
+        if self.maxlen is not None:
+            if self._ring is None:
+                self._ring = [np.empty((self.maxlen,) + np.shape(v)) for v in link]
+            for arr, v in zip(self._ring, link):
+                arr[self._head] = v
+            self._head = (self._head + 1) % self.maxlen
+            return
+        self.links.append((t_post, x, x_prior, g, m[self._tri], p[:2, :2].copy()))
+        if len(self.links) >= BLOCK:
             self.blocks.append(self._stack(self.links))
             self.links = []
 
@@ -266,6 +276,14 @@ class _Segment:
         parts = list(self.blocks)
         if self.links:
             parts.append(self._stack(self.links))
+        if self._ring is not None:
+            n = min(self.count, self.maxlen)
+            h = self._head
+            if n < self.maxlen:
+                parts.append(tuple(a[:n] for a in self._ring))
+            else:  # oldest first: from the head round
+                parts.append(tuple(a[h:] for a in self._ring))
+                parts.append(tuple(a[:h] for a in self._ring))
         # links recorded after the tail dangle: their priors have no posterior (the segment
         # ended right after a prediction)
         drop = self.count - self.tail_count
@@ -283,6 +301,8 @@ class _Segment:
             if parts:
                 first = int(np.searchsorted(parts[0][0], t_from, side="left"))
                 parts[0] = tuple(a[first:] for a in parts[0])
+        if len(parts) > 1 and self._ring is not None:
+            parts = [tuple(np.concatenate(z) for z in zip(*[q for q in parts if len(q[0])]))]
         out = []
         for t, x, xp, g, tri, pf in parts:
             if not len(t):
