@@ -47,6 +47,50 @@ POSE_FIELDS: tuple[str, ...] = (
 
 QUALITIES: tuple[str, ...] = ("ok", "degraded", "lost")
 
+#: The flags a pose record may carry (``flags``: why it is not ``ok``), and what each says.
+#: ``s0_<fault>``/``s1_<fault>`` name a sensor and its fault (``silent``, ``stuck``,
+#: ``not_responding``).  docs/estimation.md ("Flags") lists the same; a test checks it.
+POSE_FLAGS: dict[str, str] = {
+    "lifted": "off the pipe (contact switch, or a rotation the pipe model cannot make): quality lost, on_pipe false",
+    "no_accel": "no usable accelerometer data for estimator.lost_after_s: quality lost",
+    "uncertain": "the clock angle's sigma is above estimator.lost_std_deg: quality lost",
+    "one_sensor": "one accelerometer left: degraded",
+    "s0_silent": "sensor s0 sends nothing (fault): degraded",
+    "s0_stuck": "sensor s0's raw readings do not change (fault): degraded",
+    "s0_not_responding": "the device reports sensor s0 not responding: degraded",
+    "s1_silent": "sensor s1 sends nothing (fault): degraded",
+    "s1_stuck": "sensor s1's raw readings do not change (fault): degraded",
+    "s1_not_responding": "the device reports sensor s1 not responding: degraded",
+    "saturated": "an accelerometer sample was saturated: degraded",
+    "no_gyro": "no gyroscope sample in this update: degraded",
+    "data_gap": "no data before this update for more than one period: degraded",
+    "gated": "this update's readings were rejected by the innovation gate (a tap, a push)",
+    "motion": "readings rejected for more than 0.1 s: degraded",
+    "reacquired": "the filter diverged and the pose is acquired again at the next update",
+    "incline_mismatch": "the pipe's incline measured online differs from pipe.incline_deg: degraded",
+    "inconsistent": "integrity: the innovations exceed their chi-square bound over 0.5 s; sigma widened, "
+                    "degraded (lost beyond 10x)",
+    "off_model": "integrity: the body rotates in a way the pipe model cannot (rocked on two contacts, twisted, "
+                 "tilted, one end lifted); sigma widened by what it may have moved the pose, degraded (lost when fast)",
+    "accelerating": "integrity: |f| is more than 0.1 g from g over the window: degraded",
+}
+
+#: The estimator's events (``cpe.event/1``) and their details.
+ESTIMATOR_EVENTS: dict[str, str] = {
+    "placed": "an acquisition on the pipe: omega_deg, alpha_deg",
+    "lifted": "off the pipe: reason (contact, off_model)",
+    "reacquired": "the filter restarted on the pipe (a segment boundary): reason (diverged, data_gap, "
+                  "pipe_changed, filter_error), omega_deg, alpha_deg",
+    "integrity": "the integrity monitor's verdict changed: state (ok, degraded, lost), causes, nis_ratio, "
+                 "off_model_dps, tilt_deg, sigma_scale",
+    "refused": "readings at rest fit no pose on the pipe: reason (magnitude, no_fit, carried), message (what to "
+               "do), magnitude_mps2, residual_mps2 or mismatch_deg; on a change of reason, every 10 s while it lasts",
+    "still_capture": "the average of a still period: pose, duration_s, samples, residual_mps2",
+    "sensor_fault": "a sensor is out: sensor, reason",
+    "sensor_back": "a sensor is back: sensor",
+    "incline_mismatch": "the incline measured online: estimated_deg, std_deg, configured_deg",
+}
+
 #: Event names of ARCHITECTURE ("Pose records, events").
 EVENT_NAMES: frozenset[str] = frozenset(
     {

@@ -9,6 +9,7 @@ import re
 import socket
 import subprocess
 import sys
+import time
 import tomllib
 
 import pytest
@@ -153,3 +154,31 @@ def test_rate_limited_structured_log(caplog):
 def test_run_help_is_fast_and_says_what_it_does(args):
     out = _run(*args, timeout=30)
     assert out.returncode == 0 and "simulated probe" in out.stdout
+
+
+def test_the_status_says_why_a_unit_is_refused():
+    """An uncalibrated unit: the status record carries the refusal with the numbers and the fix."""
+    import sim
+    from cpe_service.config import config_from_dict
+    from cpe_service.engine import Engine
+    from cpe_service.service.daemon import Daemon
+
+    unit = sim.simulate("uncalibrated", seed=0, duration_s=4.0)
+    daemon = Daemon(config_from_dict(unit.config))
+    daemon._engine = Engine(daemon.config, coverage=True)
+
+    class _Quiet:  # the publisher's seam, without zenoh
+        counters: dict = {}
+
+        def publish_poses(self, poses):
+            pass
+
+        def publish_events(self, events):
+            pass
+
+    daemon._publisher = _Quiet()
+    daemon._process(unit.capture, time.monotonic())
+    st = daemon.status()
+    assert st["quality"] is None
+    assert st["refusal"]["reason"] == "magnitude"
+    assert "cpe calibrate" in st["refusal"]["message"] and "m/s^2" in st["refusal"]["message"]

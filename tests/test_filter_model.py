@@ -234,3 +234,26 @@ def test_the_interaction_term_is_the_variance_of_a_bilinear_reading():
     h = (dth @ j.T) + np.outer(dth[:, 0] ** 2, q) + np.outer(dth[:, 0] * dth[:, 1], k)
     # the product's variance given omega: k k^T P_ww P_aa|w (the linear and squared terms cancel)
     np.testing.assert_allclose(f.interaction_cov(h), np.outer(k, k) * l11**2 * l22**2, rtol=1e-12, atol=1e-18)
+
+
+def test_the_estimator_keeps_priors_posteriors_and_segments_for_a_smoother():
+    from cpe_service.config import config_from_dict
+    from cpe_service.estimation import Estimator
+    from drivers import protocol as proto
+
+    from .test_estimation_stream import StreamSpec, build_stream, config_tree, on_pipe
+
+    still = on_pipe(lambda t: np.full_like(t, 10 * DEG), lambda t: np.full_like(t, 80 * DEG))
+    spec = StreamSpec(3.0, still, events=[(0.0, proto.EVENT_CONTACT, 1), (1.5, proto.EVENT_CONTACT, 0),
+                                          (2.0, proto.EVENT_CONTACT, 1)])
+    est = Estimator(config_from_dict(config_tree()), history_steps=1000)
+    est.feed(proto.Decoder().feed(build_stream(spec)))
+    est.flush()
+    h = est.history
+    assert {s.segment for s in h.steps} == {1, 2}
+    steps = h.segment_steps(1)
+    assert len(steps) > 100 and all(b.t_s > a.t_s for a, b in zip(steps, steps[1:]))
+    # the prior of each step is the previous posterior carried by its transition (up to B u and the wrap)
+    for a, b in zip(steps[:-1], steps[1:]):
+        np.testing.assert_allclose(b.p_prior, b.f @ a.p_post @ b.f.T + b.q, rtol=1e-9, atol=1e-15)
+    assert Estimator(config_from_dict(config_tree())).history is None

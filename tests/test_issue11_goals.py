@@ -91,19 +91,8 @@ WIP = "issue 11: estimator work in progress"
 #: (scenario, goal) pairs today's estimator misses.
 XFAIL: set[tuple[str, str]] = {
     # integrity today (share of claimed poses within 3 sigma, on these captures)
-    ("axial-tracks", "integrity"),  # 94.7 %
-    ("inclined", "integrity"),  # 91.3 %
-    ("top-bottom", "integrity"),  # 92.4 %
-    ("crawler-raster", "integrity"),  # 97.0 %
     ("rocking", "integrity"),  # 62.4 %: the rocks are published as ok poses
-    ("twist", "integrity"),  # 63.5 %
-    ("slide", "integrity"),  # 78.6 %
-    ("partly-lifted", "integrity"),  # 71.0 %
     ("bare-imu", "integrity"),  # 0 % (489 poses claimed on a pipe that is not there)
-    ("heading-swing", "integrity"),  # 47.0 %
-    ("clock-sweep", "integrity"),  # 97.3 %
-    ("heading-swing", "heading"),  # alpha RMSE 61 deg within 20 deg of 12/6, max 99 deg (after the carry to 6:00)
-    ("pool", "nees"),  # 209, dominated by heading-swing (3312)
 }
 
 

@@ -30,12 +30,7 @@ HEAD_S = 60.0
 WIP = "issue 11: estimator work in progress"
 #: (recording, goal) pairs today's estimator misses (first 60 s; today's numbers in the comments).
 XFAIL = {
-    ("broad_03", "motion_within"),  # 50.6 % of 235 claimed poses in motion within 3 sigma
-    ("broad_12", "motion_within"),  # 21.9 % of 1144
-    ("broad_24", "motion_within"),  # 38.8 % of 121
-    ("broad_31", "motion_within"),  # 86.7 % of 376
     ("broad_31", "rest_vs_vqf"),  # 0.35 deg at rest, VQF 0.22
-    ("broad_31", "rest_within"),  # 98.6 %
 }
 
 

@@ -131,3 +131,20 @@ def test_a_long_data_gap_reacquires_on_the_pipe():
     assert est.stats["reacquisitions"] == 1
     assert est.stats["lifts"] == 0
     assert _state_at(states, 4.5) == "tracking"
+
+
+def test_docs_flag_table_is_the_records_flag_list():
+    from cpe_service.records import ESTIMATOR_EVENTS, EVENT_NAMES, POSE_FLAGS
+
+    text = DOC.read_text()
+    block = text.split("<!-- flags -->", 1)[1].split("<!-- /flags -->", 1)[0]
+    documented = set()
+    for line in block.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) == 2 and cells[0].startswith("`"):
+            documented |= set(re.findall(r"`([a-z0-9_]+)`", cells[0]))
+    assert documented == set(POSE_FLAGS)
+    assert set(ESTIMATOR_EVENTS) <= EVENT_NAMES
+    events = text.split("## Events", 1)[1]
+    for name in ESTIMATOR_EVENTS:
+        assert f"`{name}`" in events, name

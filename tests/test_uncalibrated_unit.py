@@ -38,7 +38,6 @@ def test_no_wrong_pose_is_claimed(unit):
     assert i.n_claimed == 0 or i.fraction >= 0.99
 
 
-@pytest.mark.xfail(strict=True, reason=WIP)
 def test_cpe_process_says_why_and_what_to_do(unit, tmp_path, capsys):
     (tmp_path / "c.bin").write_bytes(unit.capture)
     tree = copy.deepcopy(unit.config)

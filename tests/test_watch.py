@@ -155,3 +155,16 @@ def test_live_view_redraws_in_place_on_a_terminal():
     assert text.startswith("\x1b[H\x1b[2J")  # cleared once
     assert text.count("\x1b[H") >= 5 and text.count("\x1b[2J") == 1  # then redrawn in place
     assert "\x1b[K" in text and "\x1b[32malive\x1b[0m" in text and "omega" in text
+
+
+def test_the_view_says_why_a_unit_is_refused():
+    from cpe_service.client.watch import WatchView
+
+    view = WatchView("p1")
+    msg = ("readings at rest do not fit the pipe model: |f| = s0 10.544 m/s^2 (+0.737, +7.5 %) against g; "
+           "run `cpe calibrate`")
+    view.on_status(Status("p1", "0.1.0", 0, 3.0, None, {"state": "connected", "url": "sim:uncalibrated"}, {}, {},
+                          extra={"refusal": {"reason": "magnitude", "message": msg}}))
+    text = view.render(now_utc=0.0)
+    assert "no pose yet" in text
+    assert "refused: readings at rest do not fit the pipe model" in text and "cpe calibrate" in text

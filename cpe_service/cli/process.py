@@ -110,6 +110,14 @@ def run(args: argparse.Namespace) -> int:
             return 1
         Path(args.coverage).write_text(json.dumps(rec, indent=2) + "\n", encoding="utf-8")
     if n_poses == 0:
-        print(f"cpe process: {capture}: no pose produced (no IMU samples on the pipe?)", file=sys.stderr)
+        refusal = engine.estimator.stats.get("refusal")
+        if refusal:
+            print(f"cpe process: {capture}: no pose produced: {refusal['message']}", file=sys.stderr)
+        else:
+            print(f"cpe process: {capture}: no pose produced: no IMU sample was ever still on the pipe "
+                  "(no data, or the probe never rested)", file=sys.stderr)
         return 1
+    refusal = engine.estimator.stats.get("refusal")
+    if refusal:
+        print(f"cpe process: {capture}: at the end the pose was refused: {refusal['message']}", file=sys.stderr)
     return 0

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import math
 import threading
+import textwrap
 import time
 from collections import deque
 from collections.abc import Callable
@@ -22,7 +23,8 @@ from . import Coverage, Event, Liveliness, Pose, Status
 
 #: Events shown as warnings in the view.
 WARNING_EVENTS = frozenset(
-    {"sensor_fault", "device_lost", "drift_warning", "overlap_warning", "gap_found", "lifted", "incline_mismatch"}
+    {"sensor_fault", "device_lost", "drift_warning", "overlap_warning", "gap_found", "lifted", "incline_mismatch",
+     "refused"}
 )
 
 _QUALITY_COLOUR = {"ok": "32", "degraded": "33", "lost": "31"}
@@ -217,6 +219,10 @@ def render(
         rate += f" (last pose {snap.last_pose_age_s:.0f} s ago)"
     dev = st.device if st else {}
     right.append(f"{rate}   device {dev.get('state', '--')} {dev.get('url', '')}".rstrip())
+    refusal = st.extra.get("refusal") if st else None
+    if refusal and (pose is None or pose.quality == "lost"):
+        for line in textwrap.wrap(f"refused: {refusal.get('message', refusal.get('reason', ''))}", 78)[:4]:
+            right.append(c(line, "31"))
     if snap.other_probes:
         right.append(f"other probes: {', '.join(snap.other_probes)}")
 

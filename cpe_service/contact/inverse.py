@@ -836,10 +836,12 @@ def solve(
     else:
         raise ValueError(f"method must be 'gn', 'batch' or 'lm', got {method!r}")
     if not conv[0]:
-        raise EstimationError(
+        err = EstimationError(
             f"no pose fits the reading: best residual {resid[0]:.3g} m/s^2 after {int(it[0])} iterations "
             "(check the sensor mounts, the probe's track and length and the pipe's OD and incline)"
         )
+        err.residual_mps2 = float(resid[0])  # the best fit, for a diagnosis (estimation.refusal)
+        raise err
     return InverseResult(float(a[0]), float(w[0]), cov[0], float(resid[0]), int(it[0]), True)
 
 

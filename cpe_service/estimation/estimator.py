@@ -41,7 +41,7 @@ from .integrity import IntegrityMonitor, OrientationCheck, Verdict
 from .model import bias_floor
 from .noise import NoiseModel
 from .report import PoseReporter
-from .model import GYRO_BIAS
+from .model import GYRO_BIAS, FilterHistory
 from .stillness import GyroDifference, Stillness
 from .tracking import TrackState, Tracker
 from .update import UpdateInput, gather
@@ -68,9 +68,11 @@ class Estimator:
 
     Args:
         config: a validated :class:`cpe_service.config.Config`.
+        history_steps: keep this many filter updates (priors, posteriors, transitions,
+            segments) in :attr:`history` for a smoother; 0 (default): none.
     """
 
-    def __init__(self, config: Config) -> None:
+    def __init__(self, config: Config, history_steps: int = 0) -> None:
         self.config = config
         self.p = _params(config["estimator"])
         self.rate_hz = self.p["rate_hz"]
@@ -96,6 +98,7 @@ class Estimator:
             "placements_refused": 0,
             "still_windows_used": 0,
             "still_windows_rejected": 0,
+            "refusal": None,
         }
         p = self.p
         self.encoders = EncoderTracker(config.track_m)
@@ -117,6 +120,8 @@ class Estimator:
         # temperature: the calibration's (None: not recorded), the last update's
         self.cal_temp_c = {i: config.sensors[SENSOR_NAMES[i]].calibration_temp_c for i in self.sensor_ids}
         self._temp_prev: dict[int, float] = {}
+        self.history = FilterHistory(history_steps) if history_steps > 0 else None
+        self.tracker.history = self.history
         self.integrity = IntegrityMonitor(self.rate_hz, self.g)
         self.orientation = OrientationCheck(IntegrityMonitor.TILT_TAU_S)
         self._integrity_key: tuple | None = None
@@ -293,11 +298,10 @@ class Estimator:
         self.gyro_diff.step(u.w_raw, self.dt)
         rate_tol = 2.0 * DEG + 3.0 * math.sqrt(u.bias_var)  # the offset may not be known yet
         windows = self.stillness.step(u, rate_tol, u.gyro_common)
-        if windows:
-            tr.still_windows(windows)
-            self._bias_stats()
         self.noise.observe(u, tr.filter.rate_map.matrix(float(tr.filter.x[1]))[0][:, 0] if tr.on_pipe else None)
-        tr.step(u, events, flags, self._temperature(u))
+        tr.step(u, events, flags, self._temperature(u), windows)
+        if windows:
+            self._bias_stats()
         verdict = self._integrity_step(t_s, events)
 
         if self._still_capture_pending:
@@ -318,10 +322,11 @@ class Estimator:
             off = tr.last_off
             x = tr.filter.x
             w = None if tr.last_w_body is None else tr.last_w_body
-            tilt = self.orientation.step(w, self.dt, body_rotation(x[1], x[0], tr.probe, tr.pipe))
+            pose_std = math.sqrt(max(float(tr.filter.P[0, 0] + tr.filter.P[1, 1]), 0.0))
+            tilt = self.orientation.step(w, self.dt, body_rotation(x[1], x[0], tr.probe, tr.pipe), pose_std)
             verdict = self.integrity.step(
                 tr.last_nis, None if off is None else off[0], 0.0 if off is None else off[1], self.noise.mag_ema, tilt,
-                tr.last_turn, float(x[0]), math.sqrt(max(float(tr.filter.P[0, 0] + tr.filter.P[1, 1]), 0.0)),
+                tr.last_turn, float(x[0]), pose_std,
             )
         else:
             self.integrity.reset()

@@ -282,35 +282,57 @@ class IntegrityMonitor:
 class OrientationCheck:
     """The body orientation the gyroscope alone carries, against the filter's pose.
 
-    ``R <- R exp([w dt]x)`` with the offset-corrected body rate, then pulled towards
-    the filter's ``R_PB(alpha, omega)`` by ``dt / tau`` of their difference (the gyro
-    drifts; a probe set back on three contacts makes the two agree again).
+    ``R <- R exp([w dt]x)`` with the offset-corrected body rate, then moved towards the
+    filter's ``R_PB(alpha, omega)`` by a gain ``K = v / (v + s_f^2 + s_m^2)`` of their
+    difference: ``v`` is the carried orientation's own variance (the filter's at the
+    start, growing with the gyro's drift), ``s_f`` the filter's angle sigma and ``s_m``
+    the pipe model's tolerance, as long as ``v`` exceeds that tolerance, and only
+    ``dt / tau_s`` after.  So a carried orientation that started from an uncertain
+    pose joins the filter's once that is sure, while a tilt the filter cannot represent
+    (both sure, apart) stays, forgotten only over ``tau_s``.
 
     Args:
-        tau_s: the pull's time constant (s).
+        tau_s: the slowest pull's time constant (s).
+        drift: the gyro-carried orientation's drift (rad per sqrt(s)).
+        model_std: the pipe model's tolerance (rad).
     """
 
-    def __init__(self, tau_s: float) -> None:
+    def __init__(self, tau_s: float, drift: float = 0.05 * DEG, model_std: float = 0.2 * DEG) -> None:
         self.tau_s = float(tau_s)
+        self.drift = float(drift)
+        self.model_var = float(model_std) ** 2
         self.r: np.ndarray | None = None
+        self.var = 0.0
         self._n = 0
 
     def reset(self, r_pb: np.ndarray | None = None) -> None:
         """Start again at the filter's orientation (a placement), or not at all."""
         self.r = None if r_pb is None else np.array(r_pb, dtype=float)
 
-    def step(self, w_body: np.ndarray | None, dt: float, r_filter: np.ndarray) -> float:
-        """One update; the angle (rad) between the carried and the filter's orientation."""
+    def step(self, w_body: np.ndarray | None, dt: float, r_filter: np.ndarray, filter_std: float = 0.0) -> float:
+        """One update; the angle (rad) between the carried and the filter's orientation.
+
+        Args:
+            filter_std: the filter's angle sigma now (rad).
+        """
+        fvar = float(filter_std) ** 2
         if self.r is None:
             self.r = np.array(r_filter, dtype=float)
+            self.var = fvar
             return 0.0
         r = self.r
         if w_body is not None:
             r = r @ _exp_so3(np.asarray(w_body, dtype=float) * dt)
-        # the difference r^T R_f as a rotation vector (small angles), a share of it applied
+        self.var += self.drift**2 * dt
+        slow = min(1.0, dt / self.tau_s)
+        # less sure than the model's tolerance (it started from an uncertain pose): join the filter
+        gain = self.var / (self.var + fvar + self.model_var) if self.var > self.model_var else slow
+        gain = max(gain, slow)
+        self.var *= 1.0 - gain
+        # the difference r^T R_f as a rotation vector (small angles), the gain's share of it applied
         d = r.T @ r_filter
         v = 0.5 * np.array([d[2, 1] - d[1, 2], d[0, 2] - d[2, 0], d[1, 0] - d[0, 1]])
-        r = r @ _exp_so3(v * min(1.0, dt / self.tau_s))
+        r = r @ _exp_so3(v * gain)
         self._n += 1
         if self._n % 50 == 0:  # re-orthonormalize now and then
             u, _, vt = np.linalg.svd(r)

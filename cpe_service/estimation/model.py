@@ -180,6 +180,63 @@ class ModelNoise:
 
 
 @dataclass
+class StepRecord:
+    """One filter update kept for a smoother (copies; SI units, the state of :data:`DIM_X`).
+
+    Attributes:
+        t_s: the update's time (s).
+        segment: the placement it belongs to (a new one at each acquisition: the filter
+            restarts there and a smoother must not run across).
+        x_prior, p_prior: after the prediction.
+        f, q: the prediction's transition and noise (``x_prior = F x_post(prev) + B u``, wrapped).
+        x_post, p_post: after the update(s) (equal to the prior when none was applied).
+    """
+
+    t_s: float
+    segment: int
+    x_prior: np.ndarray
+    p_prior: np.ndarray
+    f: np.ndarray
+    q: np.ndarray
+    x_post: np.ndarray
+    p_post: np.ndarray
+
+
+class FilterHistory:
+    """The last ``max_steps`` updates of the filter (:class:`StepRecord`), for smoothing.
+
+    The prediction is linear (``F``), so a Rauch-Tung-Striebel pass over one segment
+    needs nothing else: ``C_k = P_post,k F_k+1^T P_prior,k+1^-1``,
+    ``x_s,k = x_post,k + C_k (x_s,k+1 - x_prior,k+1)`` (angles wrapped).
+    """
+
+    def __init__(self, max_steps: int) -> None:
+        from collections import deque
+
+        self.steps: deque = deque(maxlen=int(max_steps))
+        self.segment = 0
+        self._open: dict | None = None
+
+    def new_segment(self) -> None:
+        """An acquisition: the filter restarts."""
+        self.segment += 1
+
+    def prior(self, t_s: float, f: PoseFilter) -> None:
+        self._open = {"t_s": t_s, "x_prior": f.x.copy(), "p_prior": f.P.copy(), "f": f.F.copy(), "q": f.Q.copy()}
+
+    def posterior(self, f: PoseFilter) -> None:
+        o = self._open
+        if o is not None:
+            self.steps.append(StepRecord(o["t_s"], self.segment, o["x_prior"], o["p_prior"], o["f"], o["q"],
+                                         f.x.copy(), f.P.copy()))
+            self._open = None
+
+    def segment_steps(self, segment: int) -> list[StepRecord]:
+        """The kept updates of one segment, oldest first."""
+        return [s for s in self.steps if s.segment == segment]
+
+
+@dataclass
 class UpdateResult:
     """What one update did."""
 

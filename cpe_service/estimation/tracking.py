@@ -38,8 +38,9 @@ from ..errors import EstimationError, GeometryError
 from ..records import make_event
 from .acquisition import Acquirer, OrientationCarrier, rotation_angle
 from .incline import InclineEstimator
-from .model import ACCEL, OFFSETS, ModelNoise, PoseFilter
+from .model import ACCEL, OFFSETS, FilterHistory, ModelNoise, PoseFilter
 from .noise import NoiseModel
+from .refusal import Refusal, carried as carried_refusal, diagnose
 from .stillness import StillWindow
 from .ukf import wrap_pi
 from .update import UpdateInput
@@ -50,6 +51,8 @@ DEG = math.pi / 180.0
 #: how long (s) the linearization error of one update persists (the filter's
 #: errors change on that time scale): see :meth:`.model.PoseFilter.interaction_cov`
 NONLINEAR_S = 0.5
+#: 1-sigma of the acceleration along the pipe axis at a placement (m/s^2): a push not yet over
+PLACEMENT_PUSH_MPS2 = 0.1
 
 
 class TrackState(str, enum.Enum):
@@ -166,6 +169,8 @@ class Tracker:
         self.stats = stats
         self.machine = StateMachine()
         self.reacquire_reason: str | None = None  # the trigger that asked for the re-acquisition
+        self.refusal: Refusal | None = None  # why the last acquisition at rest failed (None: placed since)
+        self._refusal_t_s = -math.inf
         self.placed_once = False
         self.placed_t_s = 0.0
         self.carrier: OrientationCarrier | None = None
@@ -177,6 +182,7 @@ class Tracker:
         self.last_w_body: np.ndarray | None = None  # the last update's body rate, offset removed (rad/s)
         # the last update's (turning acceleration predicted, unexplained acceleration found, omega_dot)
         self.last_turn: tuple[np.ndarray, np.ndarray, float] | None = None
+        self._windows: list[StillWindow] = []
         self.last_off: tuple[float, float] | None = None  # the last update's off-model rate and its sigma (rad/s)
         self.last_nis: tuple[float, int, bool] | None = None  # the last accelerometer update's (NIS, dof, accepted)
         self._wd_prev: float | None = None  # previous omega_dot, rad/s
@@ -195,6 +201,7 @@ class Tracker:
             accel_scale_error=p["accel_scale_error"],
         )
         self.filter: PoseFilter | None = None
+        self.history: FilterHistory | None = None  # set by the estimator to keep the updates (smoothing)
         self.build(probe, pipe)
 
     # ------------------------------------------------------------------ set-up
@@ -289,12 +296,18 @@ class Tracker:
 
     # ------------------------------------------------------------------ one update
 
-    def step(self, u: UpdateInput, events: list[dict[str, Any]], flags: list[str], dtemp_k: float = 0.0) -> None:
+    def step(
+        self, u: UpdateInput, events: list[dict[str, Any]], flags: list[str], dtemp_k: float = 0.0,
+        windows: list[StillWindow] | None = None,
+    ) -> None:
         """One update: re-acquire, search for a placement, or run the filter.
 
         Args:
             dtemp_k: the sensors' temperature change since the previous update (K).
+            windows: still windows finished at this update (their offset measurements are
+                applied after the prediction).
         """
+        self._windows = windows or []
         if self.state is TrackState.REACQUIRING:
             if self._try_acquire(u, events, carried=None if self.carrier is None else self.carrier.r_pb):
                 self.machine.fire(Trigger.REACQUIRED)
@@ -311,6 +324,7 @@ class Tracker:
                 self.filter.predict(u.dt, u.gyro_common, dtemp_k, self._gravity_turn(u), self.noise.accel_var(u, 0.0))
             except GeometryError:
                 pass  # the filter's pose is not used off the pipe; it restarts at the placement
+            self.still_windows(self._windows)
             w_body = u.w_body
             if self.carrier is not None and w_body is not None:
                 self.carrier.rotate(w_body, self.dt)
@@ -324,6 +338,20 @@ class Tracker:
                     self.machine.fire(Trigger.PLACED)
         else:
             self._track(u, events, flags, dtemp_k)
+
+    REFUSAL_EVERY_S = 10.0
+
+    def _refuse(self, t_s: float, events: list[dict[str, Any]], refusal: Refusal) -> None:
+        """Keep the refusal; a ``refused`` event when its reason changes, or every
+        ``REFUSAL_EVERY_S`` while it lasts."""
+        new = self.refusal is None or self.refusal.reason != refusal.reason
+        self.refusal = refusal
+        self.stats["refusal"] = refusal.as_dict()
+        if new or t_s - self._refusal_t_s >= self.REFUSAL_EVERY_S:
+            self._refusal_t_s = t_s
+            events.append(make_event(t_s, "refused", **refusal.as_dict()))
+            if new:
+                log.warning("pose refused: %s", refusal.message)
 
     def _reacquire(self, trigger: Trigger) -> None:
         """Ask for a re-acquisition at the next update (the reason goes into its event)."""
@@ -394,6 +422,11 @@ class Tracker:
             omega, alpha, _, _ = self.acquirer.acquire(corrected, fit_sigma, carried, carried_std)
         except (EstimationError, GeometryError) as exc:
             log.debug("acquisition failed at t=%.3f s: %s", u.t_s, exc)
+            if not on_pipe:
+                self._refuse(u.t_s, events, diagnose(
+                    corrected, self.g, str(exc), self.pipe.od_m * 1e3, math.degrees(self.pipe.incline_rad),
+                    getattr(exc, "residual_mps2", None),
+                ))
             return False
         if carried is not None and self.state is TrackState.LIFTED and self.contact is None:
             # Without a contact switch a probe held still in the air also fits some
@@ -402,14 +435,21 @@ class Tracker:
             mismatch = rotation_angle(body_rotation(alpha, omega, self.probe, self.pipe), carried)
             # three sigma of the carried orientation (its sigma grows with the time and the
             # angle carried), and 2 deg for the pipe model itself, at least 5 deg
-            if mismatch > max(5.0 * DEG, 3.0 * carried_std + 2.0 * DEG):
+            tolerance = max(5.0 * DEG, 3.0 * carried_std + 2.0 * DEG)
+            if mismatch > tolerance:
                 self.stats["placements_refused"] += 1
+                self._refuse(u.t_s, events, carried_refusal(corrected, mismatch, tolerance))
                 return False
         # the prior: the heading as carried (or the hint), at most 20 deg (the sigma
         # points must stay on one side of the ambiguities: at 12:00 the heading's
         # mirror reads the same); the clock angle weakly
         a_std = min(carried_std if carried is not None else float(self.p["heading_hint_std_deg"]) * DEG, 20.0 * DEG)
         f.initialize_pose(omega, alpha, np.diag([(2.0 * DEG) ** 2, a_std**2]), rate_std=0.3)
+        # a probe set down while still pushed along the pipe reads that push as a heading
+        # (near 12:00 and 6:00 the heading's signal lies along the axis): the acceleration
+        # along the axis is unknown at the placement
+        axis = f.rate_map.matrix(alpha)[0][:, 0]
+        f.P[ACCEL, ACCEL] += PLACEMENT_PUSH_MPS2**2 * np.outer(axis, axis)
         z = np.concatenate([readings[s] for s in usable])
         try:
             f.update(z, usable, np.full(z.size, sigma**2), force=True)
@@ -419,7 +459,11 @@ class Tracker:
         self.carrier = None
         self.gated_s = 0.0
         self.off_angle = 0.0
+        self.refusal = None
+        self.stats["refusal"] = None
         self.stats["acquisitions"] += 1
+        if self.history is not None:
+            self.history.new_segment()
         if on_pipe:
             self.stats["reacquisitions"] += 1
             return True
@@ -471,6 +515,11 @@ class Tracker:
     def _track(self, u: UpdateInput, events: list[dict[str, Any]], flags: list[str], dtemp_k: float) -> None:
         """Predict with the gyroscope, check the rotation against the pipe model,
         correct with the accelerometers; gate, and detect a divergence."""
+        self._track_step(u, events, flags, dtemp_k)
+        if self.history is not None:
+            self.history.posterior(self.filter)
+
+    def _track_step(self, u: UpdateInput, events: list[dict[str, Any]], flags: list[str], dtemp_k: float) -> None:
         f = self.filter
         p = self.p
         dt = u.dt
@@ -488,6 +537,9 @@ class Tracker:
             return
         if u.gyro_common is not None:
             self.last_off = (f.off_rate, f.off_sigma)
+        if self.history is not None:
+            self.history.prior(u.t_s, f)
+        self.still_windows(self._windows)
         # off-model rotation (lift, tilt): leaky integral of the rate the pipe model cannot make
         self.off_angle = self.off_angle * math.exp(-dt / 0.5) + off * dt
         if self.contact != 1 and self.off_angle > float(p["off_model_deg"]) * DEG:

@@ -463,6 +463,8 @@ class Daemon:
             "quality": pose.get("quality") if now - self._last_pose_at <= 1.0 else ("lost" if pose else None),
             "flags": pose.get("flags", []) if now - self._last_pose_at <= 1.0 else (["no_recent_pose"] if pose else []),
             "estimator": _plain(est_stats) if isinstance(est_stats, dict) or is_dataclass(est_stats) else None,
+            # why there is no pose on the pipe now (readings at rest that fit no pose), None when placed
+            "refusal": (est_stats.get("refusal") or None) if isinstance(est_stats, dict) else None,
         }
 
     def _open_session(self) -> Any:

@@ -23,6 +23,17 @@ key                kind         schema / payload
 ``coverage/grid``  queryable    ``cpe.grid/1``: the whole coverage grid
 ``control``        queryable    request ``cpe.control/1``, reply ``cpe.control-result/1``
 =================  ===========  ==================================================
+
+A pose's ``quality`` is ``ok``, ``degraded`` or ``lost``; its ``flags`` say why it
+is not ``ok``: :data:`cpe_service.records.POSE_FLAGS` is the list (with the
+integrity monitor's ``inconsistent``, ``off_model`` and ``accelerating``:
+``degraded`` with a widened sigma, ``lost`` when the pipe model plainly does not
+hold).  The estimator's events, :data:`cpe_service.records.ESTIMATOR_EVENTS`,
+include ``integrity`` (the monitor's verdict changed: state, causes), ``refused``
+(readings at rest fit no pose: the reason, the numbers and what to do) and
+``reacquired`` (the filter restarted: a segment boundary).  The ``status``
+message carries ``refusal`` (the latest such reason, null once placed).
+docs/estimation.md describes them.
 """
 
 from __future__ import annotations
