@@ -62,3 +62,31 @@ def test_written_config_reduces_magnitude_error_on_another_capture(tmp_path):
         before = np.abs(np.linalg.norm(raw, axis=1) - G)
         after = np.abs(np.linalg.norm(corrected, axis=1) - G)
         assert after.max() < 0.01 and after.mean() < before.mean() / 5
+
+
+def test_cpe_calibrate_records_the_temperature_and_the_drift_since_widens_the_offsets():
+    import math
+
+    import numpy as np
+
+    import sim
+    from cpe_service.config import config_from_dict
+    from cpe_service.estimation import Estimator
+
+    res = sim.simulate("calibration", seed=0)
+    fit = cal.calibration_tree(cal.calibrate(cal.read_imu(res.capture)))
+    temps = {n: k["calibration_temp_c"] for n, k in fit["sensors"].items()}
+    assert set(temps) == {"s0", "s1"}
+    for i in (0, 1):  # each die's own temperature (it warms up by a few K over the capture)
+        e = res.sensor_errors[i]
+        assert e["temp_start_c"] - 0.1 <= temps[f"s{i}"] <= e["temp_end_c"]
+    # the same unit 10 K warmer: the offsets' prior widens by the datasheet's 1 mg/K x 10 K
+    tree = {"sensors": {n: {"calibration_temp_c": t - 10.0} for n, t in temps.items()}}
+    est = Estimator(config_from_dict(tree))
+    from drivers import protocol as proto
+
+    est.feed(proto.Decoder().feed(res.capture[: 20000]))
+    f = est.filter
+    want = math.hypot(0.03, 10.0 * 1e-3 * 9.80665)
+    assert math.sqrt(f.offset_var) == pytest.approx(want, rel=0.05)
+    assert np.all(np.sqrt(np.diag(f.P)[7:13]) > 0.09)

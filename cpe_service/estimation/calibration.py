@@ -54,11 +54,13 @@ class ImuSeries:
         t_s: device time (s) since the first valid packet of the stream.
         accel: raw accelerometer readings (N, 3), m/s^2, sensor frame.
         gyro: gyroscope readings (N, 3), rad/s, sensor frame.
+        temp_c: die temperature (N,), degC (None when not read).
     """
 
     t_s: np.ndarray
     accel: np.ndarray
     gyro: np.ndarray
+    temp_c: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.t_s)
@@ -94,7 +96,7 @@ def read_imu(capture: bytes) -> dict[str, ImuSeries]:
             continue
         if not rec.flags & protocol.FLAG_ACCEL_VALID or rec.flags & bad:
             continue
-        rows.setdefault(int(rec.sensor), []).append(((rec.t_us - t0) * 1e-6, rec.accel, rec.gyro))
+        rows.setdefault(int(rec.sensor), []).append(((rec.t_us - t0) * 1e-6, rec.accel, rec.gyro, rec.temp_c))
     if not rows:
         raise EstimationError("the capture holds no valid accelerometer sample")
     out: dict[str, ImuSeries] = {}
@@ -102,8 +104,9 @@ def read_imu(capture: bytes) -> dict[str, ImuSeries]:
         t = np.array([r[0] for r in items], dtype=float)
         acc = np.array([r[1] for r in items], dtype=float).reshape(-1, 3)
         gyr = np.array([r[2] for r in items], dtype=float).reshape(-1, 3)
+        temp = np.array([r[3] for r in items], dtype=float)
         order = np.argsort(t, kind="stable")
-        out[f"s{sensor}"] = ImuSeries(t[order], acc[order], gyr[order])
+        out[f"s{sensor}"] = ImuSeries(t[order], acc[order], gyr[order], temp[order])
     return out
 
 
@@ -423,6 +426,7 @@ class Calibration:
         r_s0s1: R_S0S1 (3, 3) or None.
         mount_residual_deg: per-interval angle between S0 and R_S0S1 S1 directions.
         gyro_bias_rps: name -> mean gyro over the still intervals (rad/s), for information.
+        temp_c: name -> mean die temperature over the still intervals (degC), when read.
     """
 
     sensors: dict[str, AccelCalibration]
@@ -431,6 +435,7 @@ class Calibration:
     r_s0s1: np.ndarray | None = None
     mount_residual_deg: np.ndarray | None = None
     gyro_bias_rps: dict[str, np.ndarray] = field(default_factory=dict)
+    temp_c: dict[str, float] = field(default_factory=dict)
 
 
 def calibrate(
@@ -471,7 +476,16 @@ def calibrate(
             raise EstimationError(f"sensor {name}: {exc}") from exc
         corrected[name] = fits[name].correct(means)
         gyro_bias[name] = interval_means(series[name].t_s, series[name].gyro, intervals)[0].mean(axis=0)
-    cal = Calibration(sensors=fits, intervals=intervals, gyro_bias_rps=gyro_bias)
+    temps = {}
+    for name in names:
+        tc = series[name].temp_c
+        if tc is not None and len(tc):
+            m = np.zeros(len(tc), dtype=bool)
+            for a, b in intervals:
+                m |= (series[name].t_s >= a) & (series[name].t_s <= b)
+            if m.any() and np.all(np.isfinite(tc[m])):
+                temps[name] = float(np.mean(tc[m]))
+    cal = Calibration(sensors=fits, intervals=intervals, gyro_bias_rps=gyro_bias, temp_c=temps)
     if "s0" in corrected and "s1" in corrected:
         r01 = wahba(corrected["s0"], corrected["s1"], counts)
         r_bs0 = np.eye(3) if mount_s0 is None else np.asarray(mount_s0, dtype=float)
@@ -492,6 +506,9 @@ def calibration_tree(cal: Calibration) -> dict[str, Any]:
             "accel_bias_mps2": [float(x) for x in fit.bias_mps2],
             "accel_matrix": [[float(x) for x in row] for row in fit.matrix],
         }
+        if name in cal.temp_c:
+            # the offsets drift with temperature: the estimator widens their sigma by the change since
+            sensors[name]["calibration_temp_c"] = round(cal.temp_c[name], 2)
     if cal.mount_s1 is not None and "s1" in sensors:
         sensors["s1"]["mount"] = [[float(x) for x in row] for row in cal.mount_s1]
     return {"sensors": sensors}
