@@ -108,8 +108,10 @@ class IntegrityMonitor:
     GATED_SHARE = 0.5
     ACCEL_G = 0.1
     TILT_TAU_S = 30.0
-    ROCK_SHARE = 0.5
-    ROCK_ACCEL = 0.03  # m/s^2, RMS turning acceleration over the window needed to judge
+    ROCK_SHARE = 0.7
+    ROCK_ACCEL = 0.05  # m/s^2, RMS turning acceleration over the window needed to judge
+    ROCK_TAU_S = 10.0  # a rock not undone is forgotten over this time
+    ROCK_MAX_DEG = 5.0  # a probe rocks on two contacts by a few degrees at most
     ROCK_TURN_DEG = 0.5  # clock angle turned over the window needed to judge
     TILT_DEG = 0.2
     TILT_GAIN = 1.5
@@ -232,10 +234,10 @@ class IntegrityMonitor:
 
     def _rock_step(self, turn: tuple[np.ndarray, np.ndarray, float] | None, omega: float | None) -> bool:
         """The window's turning-acceleration test; True while the probe rocks.  ``rock`` is
-        the clock angle turned while rocking (the whole window at its onset), forgotten
-        over ``TILT_TAU_S``, and cleared when the clock angle is back where the rocking
+        the clock angle turned while rocking (the whole window at its onset), at most
+        ``ROCK_MAX_DEG``, forgotten over ``ROCK_TAU_S``, and cleared when the clock angle is back where the rocking
         began (rocked back onto the three contacts)."""
-        self.rock *= math.exp(-self.dt / self.TILT_TAU_S)
+        self.rock *= math.exp(-self.dt / self.ROCK_TAU_S)
         if turn is None:
             return self._rocking
         a_pred, a_hat, wd = turn
@@ -264,6 +266,8 @@ class IntegrityMonitor:
             if abs(math.remainder(omega - self._rock_ref, 2.0 * math.pi)) < self.TILT_DEG * DEG:
                 self._rock_ref = None  # rocked back
                 self.rock = 0.0
+        cap = self.ROCK_MAX_DEG * DEG
+        self.rock = max(-cap, min(cap, self.rock))
         if abs(self.rock) < 0.1 * self.TILT_DEG * DEG:
             self._rock_ref = None
         self._rocking = rocking

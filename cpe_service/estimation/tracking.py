@@ -446,10 +446,13 @@ class Tracker:
         a_std = min(carried_std if carried is not None else float(self.p["heading_hint_std_deg"]) * DEG, 20.0 * DEG)
         f.initialize_pose(omega, alpha, np.diag([(2.0 * DEG) ** 2, a_std**2]), rate_std=0.3)
         # a probe set down while still pushed along the pipe reads that push as a heading
-        # (near 12:00 and 6:00 the heading's signal lies along the axis): the acceleration
-        # along the axis is unknown at the placement
+        # (near 12:00 and 6:00 the heading's signal lies along the axis): where the reading
+        # along the axis changed over the settle window, the acceleration along it is unknown
         axis = f.rate_map.matrix(alpha)[0][:, 0]
-        f.P[ACCEL, ACCEL] += PLACEMENT_PUSH_MPS2**2 * np.outer(axis, axis)
+        if len(window) >= 2:
+            ax = [float(np.mean([self.mounts[k] @ r[k] for k in usable], axis=0) @ axis) for r in window]
+            if float(np.std(ax)) > 0.01:  # the reading along the axis changed over the settle window
+                f.P[ACCEL, ACCEL] += PLACEMENT_PUSH_MPS2**2 * np.outer(axis, axis)
         z = np.concatenate([readings[s] for s in usable])
         try:
             f.update(z, usable, np.full(z.size, sigma**2), force=True)
