@@ -234,3 +234,39 @@ def test_the_interaction_term_is_the_variance_of_a_bilinear_reading():
     h = (dth @ j.T) + np.outer(dth[:, 0] ** 2, q) + np.outer(dth[:, 0] * dth[:, 1], k)
     # the product's variance given omega: k k^T P_ww P_aa|w (the linear and squared terms cancel)
     np.testing.assert_allclose(f.interaction_cov(h), np.outer(k, k) * l11**2 * l22**2, rtol=1e-12, atol=1e-18)
+
+
+def test_the_estimator_keeps_priors_posteriors_and_segments_for_a_smoother():
+    # what the smoother needs (cpe_service.estimation.smoother): at each prediction the posterior,
+    # the prior and their cross-covariance, a segment per placement
+    from cpe_service.config import config_from_dict
+    from cpe_service.estimation import Estimator
+    from cpe_service.estimation.smoother import FilterHistory
+    from drivers import protocol as proto
+
+    from .test_estimation_stream import StreamSpec, build_stream, config_tree, on_pipe
+
+    still = on_pipe(lambda t: np.full_like(t, 10 * DEG), lambda t: np.full_like(t, 80 * DEG))
+    spec = StreamSpec(3.0, still, events=[(0.0, proto.EVENT_CONTACT, 1), (1.5, proto.EVENT_CONTACT, 0),
+                                          (2.0, proto.EVENT_CONTACT, 1)])
+    hist = FilterHistory(None, 100.0)
+    est = Estimator(config_from_dict(config_tree()), history=hist)
+    links = []
+    record = hist.link
+
+    def spy(t, x, p, xp, pp, c):  # the link as the tracker gives it, with the prediction's F and Q
+        f = est.tracker.filter
+        links.append((t, p, pp, c, f.F.copy(), f.Q.copy()))
+        record(t, x, p, xp, pp, c)
+
+    hist.link = spy
+    est.feed(proto.Decoder().feed(build_stream(spec)))
+    est.flush()
+    assert est.history is hist and hist.segments == 2
+    sm = hist.smooth()
+    assert len(sm) > 100 and np.all(np.diff(sm.t_s) >= 0)
+    for t, p, pp, c, f, q in links:
+        # the prior is the posterior carried by the transition, the cross-covariance P F^T
+        np.testing.assert_allclose(pp, f @ p @ f.T + q, rtol=1e-9, atol=1e-15)
+        np.testing.assert_allclose(c, p @ f.T, rtol=1e-12, atol=1e-18)
+    assert Estimator(config_from_dict(config_tree())).history is None

@@ -42,8 +42,8 @@ from .integrity import IntegrityMonitor, OrientationCheck, Verdict
 from .model import bias_floor
 from .noise import NoiseModel
 from .report import PoseReporter
-from .smoother import FilterHistory
 from .model import GYRO_BIAS
+from .smoother import FilterHistory
 from .stillness import GyroDifference, Stillness
 from .tracking import TrackState, Tracker
 from .update import UpdateInput, gather
@@ -70,8 +70,9 @@ class Estimator:
 
     Args:
         config: a validated :class:`cpe_service.config.Config`.
-        history: where the filter records what a smoother needs (:mod:`.smoother`), None:
-            nothing recorded.
+        history: where the filter records what a smoother needs (:mod:`.smoother`: at each
+            prediction the posterior, the prior and their cross-covariance, in segments), None:
+            nothing recorded; kept as :attr:`history`.
 
     Placements: after each :meth:`feed`, :meth:`take_placements` hands over the
     placements acquired since, each with the updates from the contact to the
@@ -104,6 +105,7 @@ class Estimator:
             "placements_refused": 0,
             "still_windows_used": 0,
             "still_windows_rejected": 0,
+            "refusal": None,
         }
         p = self.p
         self.encoders = EncoderTracker(config.track_m)
@@ -125,13 +127,13 @@ class Estimator:
         # temperature: the calibration's (None: not recorded), the last update's
         self.cal_temp_c = {i: config.sensors[SENSOR_NAMES[i]].calibration_temp_c for i in self.sensor_ids}
         self._temp_prev: dict[int, float] = {}
+        self.history = history
+        self.tracker.history = history
         self.integrity = IntegrityMonitor(self.rate_hz, self.g)
         self.orientation = OrientationCheck(IntegrityMonitor.TILT_TAU_S)
         self._integrity_key: tuple | None = None
         self.upstream_view = config["display"]["clock_view"] == "upstream"
         self.reporter = PoseReporter(p, self.sensor_ids, self.encoders, self.incline, self.upstream_view, self.stats)
-        self.history = history
-        self.tracker.history = history
         self._recorder = PlacementRecorder(self.rate_hz)
         self._placements: list[PlacementWindow] = []
         self._t0_us: int | None = None
@@ -322,13 +324,12 @@ class Estimator:
         self.gyro_diff.step(u.w_raw, self.dt)
         rate_tol = 2.0 * DEG + 3.0 * math.sqrt(u.bias_var)  # the offset may not be known yet
         windows = self.stillness.step(u, rate_tol, u.gyro_common)
-        if windows:
-            tr.still_windows(windows)
-            self._bias_stats()
         self.noise.observe(u, tr.filter.rate_map.matrix(float(tr.filter.x[1]))[0][:, 0] if tr.on_pipe else None)
         was_on = tr.on_pipe
         w_body = tr.body_rate(u) if not was_on else None
-        tr.step(u, events, flags, self._temperature(u))
+        tr.step(u, events, flags, self._temperature(u), windows)
+        if windows:
+            self._bias_stats()
         verdict = self._integrity_step(t_s, events)
 
         if self._still_capture_pending:
@@ -375,10 +376,11 @@ class Estimator:
             off = tr.last_off
             x = tr.filter.x
             w = None if tr.last_w_body is None else tr.last_w_body
-            tilt = self.orientation.step(w, self.dt, body_rotation(x[1], x[0], tr.probe, tr.pipe))
+            pose_std = math.sqrt(max(float(tr.filter.P[0, 0] + tr.filter.P[1, 1]), 0.0))
+            tilt = self.orientation.step(w, self.dt, body_rotation(x[1], x[0], tr.probe, tr.pipe), pose_std)
             verdict = self.integrity.step(
                 tr.last_nis, None if off is None else off[0], 0.0 if off is None else off[1], self.noise.mag_ema, tilt,
-                tr.last_turn, float(x[0]), math.sqrt(max(float(tr.filter.P[0, 0] + tr.filter.P[1, 1]), 0.0)),
+                tr.last_turn, float(x[0]), pose_std,
             )
         else:
             self.integrity.reset()
