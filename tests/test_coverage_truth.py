@@ -35,11 +35,6 @@ XFAIL = {
     # corrects; painted as published (no lag), the back-filled start of track 1 carries it: the array's
     # slanted ends reach 10 mm beyond the touch-down
     ("serpentine", "filter", "track_ends"): "heading of the first placement near 12:00, painted without lag",
-    # issue 11's integrity monitor (b038eb8) publishes the first serpentine track lost (off_model, uncertain):
-    # the same heading error makes the body rate look off the pipe model; lost poses are not painted (0.74
-    # covered against 0.89), while the gaps are still found within the goals
-    **{("serpentine", src, "covered"): "issue 11: the first serpentine track published lost (off_model)"
-       for src in SOURCES},
 }
 
 
