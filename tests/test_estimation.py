@@ -343,3 +343,11 @@ def test_carried_orientation_sigma_grows_with_time_and_angle_turned():
     assert carrier.std_rad(0.01 * DEG, 1e-8, 0.003) == pytest.approx(want)
     # well under the degree a hand's carry used to be credited with
     assert carrier.std_rad(0.01 * DEG, 1e-8, 0.003) < 0.4 * DEG
+
+
+def test_rate_map_rotation_is_the_body_rotation_near_its_cached_heading():
+    for probe in (PROBE, Probe.from_mm(180.0, 180.0)):
+        rm = RateMap(probe, PIPE)
+        rm.matrix(0.3)
+        for a in (0.3, 0.3 + 0.24 * DEG, 0.3 - 0.2 * DEG):
+            np.testing.assert_allclose(rm.rotation(a, 1.2), body_rotation(a, 1.2, probe, PIPE), atol=1e-5)

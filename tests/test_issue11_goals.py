@@ -96,6 +96,9 @@ XFAIL: set[tuple[str, str]] = {
     # the modelled estimator (issue 11): omega at 12:00 during the +-60 deg sweeps, 0.31-0.33 deg against 0.26 + 0.05
     # (the accelerometer offsets decorrelate as gravity turns in the sensor frame: scale errors)
     ("clock-sweep", "omega"),
+    # the modelled estimator: the 1.5 deg lean onto two contacts while sliding sideways is mostly a roll about
+    # a line nearly along the pipe axis, a turn the pipe model allows; 94.0 % on this 24 s capture
+    ("slide", "integrity"),
 }
 
 

@@ -323,7 +323,8 @@ class Estimator:
             x = tr.filter.x
             w = None if tr.last_w_body is None else tr.last_w_body
             pose_std = math.sqrt(max(float(tr.filter.P[0, 0] + tr.filter.P[1, 1]), 0.0))
-            tilt = self.orientation.step(w, self.dt, body_rotation(x[1], x[0], tr.probe, tr.pipe), pose_std)
+            r_f = tr.filter.rate_map.rotation(float(x[1]), float(x[0]))
+            tilt = self.orientation.step(w, self.dt, r_f, pose_std)
             verdict = self.integrity.step(
                 tr.last_nis, None if off is None else off[0], 0.0 if off is None else off[1], self.noise.mag_ema, tilt,
                 tr.last_turn, float(x[0]), pose_std,

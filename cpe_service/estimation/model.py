@@ -94,6 +94,8 @@ GYRO_BIAS = slice(4, 7)
 ACCEL = slice(13, 16)
 #: Its correlation time (s): tremor and the start and stop of a push.
 ACCEL_TAU_S = 0.3
+_EYE2, _EYE3, _EYE6, _EYE_X = np.eye(2), np.eye(3), np.eye(6), np.eye(16)
+
 #: How long (s) a rotation the pipe model cannot make is taken to last (its effect on the pose).
 OFF_MODEL_S = 0.5
 #: Gravity turning by this angle in the sensor frame (rad) decorrelates the offsets by 1/e.
@@ -260,7 +262,7 @@ class RateMap:
         self._alpha: float | None = None
         self._g = np.zeros((3, 2))
         self._pinv = np.zeros((2, 3))
-        self._r0 = np.eye(3)
+        self._r0 = _EYE3
         self._normal = np.zeros(3)
 
     def matrix(self, alpha: float) -> tuple[np.ndarray, np.ndarray]:
@@ -274,11 +276,24 @@ class RateMap:
             c = np.array([s[2, 1], s[0, 2], s[1, 0]])
             self._g = np.stack([a, c], -1)
             self._pinv = np.linalg.pinv(self._g)
-            nv = np.cross(a, c)
+            nv = np.array([a[1] * c[2] - a[2] * c[1], a[2] * c[0] - a[0] * c[2], a[0] * c[1] - a[1] * c[0]])
             self._normal = nv / max(float(np.linalg.norm(nv)), 1e-12)
             self._r0 = r[1]
             self._alpha = float(alpha)
         return self._g, self._pinv
+
+    def rotation(self, alpha: float, omega: float) -> np.ndarray:
+        """R_PB(alpha, omega) = Rx(omega) R0(alpha), from the cached R0 turned on by the heading
+        rate's axis ``c`` over the difference in heading (exact to the square of that
+        difference, under 0.25 deg): no forward model per update."""
+        self.matrix(alpha)
+        da = float(wrap_pi(alpha - self._alpha))
+        c = self._g[:, 1] * da
+        k = np.array([[0.0, -c[2], c[1]], [c[2], 0.0, -c[0]], [-c[1], c[0], 0.0]])
+        r0 = self._r0 @ (_EYE3 + k + 0.5 * (k @ k))
+        cw, sw = math.cos(omega), math.sin(omega)
+        rx = np.array([[1.0, 0.0, 0.0], [0.0, cw, -sw], [0.0, sw, cw]])
+        return rx @ r0
 
     def off_axis(self, alpha: float) -> np.ndarray:
         """Unit body-frame axis about which the pipe model allows no rotation at
@@ -360,8 +375,8 @@ class PoseFilter:
         self.offset_var = noise.offset_std**2  # stationary variance of each offset now (m/s^2)^2
         self.x = np.zeros(DIM_X)
         self.P = np.zeros((DIM_X, DIM_X))
-        self.P[GYRO_BIAS, GYRO_BIAS] = np.eye(3) * gyro_bias_std**2
-        self.P[7:13, 7:13] = np.eye(6) * (self.offset_var + (noise.accel_scale_error * self.g) ** 2)
+        self.P[GYRO_BIAS, GYRO_BIAS] = _EYE3 * gyro_bias_std**2
+        self.P[7:13, 7:13] = _EYE6 * (self.offset_var + (noise.accel_scale_error * self.g) ** 2)
         self.accel_var = 0.0  # stationary variance of the unexplained acceleration now ((m/s^2)^2)
         self._h_lin: dict[tuple[int, ...], np.ndarray] = {}
         self._xi, self.Wm, self.Wc = angle_points(sigma)
@@ -398,7 +413,7 @@ class PoseFilter:
         new = self.noise.offset_std**2 + float(drift_mps2) ** 2
         if new > self.offset_var:
             # P_oo += (new - old) I: a wider prior, the estimate kept
-            self.P[7:13, 7:13] += np.eye(6) * (new - self.offset_var)
+            self.P[7:13, 7:13] += _EYE6 * (new - self.offset_var)
         self.offset_var = new
 
     def mirror(self) -> None:
@@ -419,8 +434,9 @@ class PoseFilter:
         return self.x[GYRO_BIAS]
 
     def gyro_bias_var(self) -> float:
-        """The largest variance of the gyro offset along any axis (rad^2/s^2)."""
-        return float(np.linalg.eigvalsh(self.P[GYRO_BIAS, GYRO_BIAS])[-1])
+        """The gyro offset's variance along its least known axis, bounded above by the
+        trace of its covariance (rad^2/s^2; the trace: no eigen-solve per update)."""
+        return float(np.trace(self.P[GYRO_BIAS, GYRO_BIAS]))
 
     # ------------------------------------------------------------------ process
 
@@ -440,7 +456,7 @@ class PoseFilter:
             model cannot make (0 without a gyro).
         """
         x, n = self.x, self.noise
-        f = np.eye(DIM_X)
+        f = _EYE_X.copy()
         q = np.zeros((DIM_X, DIM_X))
         bu = np.zeros(DIM_X)  # B u: what the gyro rate adds
         off = 0.0
@@ -456,7 +472,7 @@ class PoseFilter:
             gu = pinv @ u
             bu[0:2] = 0.5 * dt * gu
             bu[2:4] = gu
-            f[0:2, 2:4] = 0.5 * dt * np.eye(2)
+            f[0:2, 2:4] = 0.5 * dt * _EYE2
             f[0:2, GYRO_BIAS] = -0.5 * dt * pinv
             f[2:4, 2:4] = 0.0
             f[2:4, GYRO_BIAS] = -pinv
@@ -468,30 +484,30 @@ class PoseFilter:
             expected = var_u + float(nv @ self.P[GYRO_BIAS, GYRO_BIAS] @ nv)
             excess = max(0.0, off * off - 9.0 * expected)
             self.off_sigma = math.sqrt(expected)
-            qr = var_u * (pinv @ pinv.T) + (OFF_MODEL_S / dt) * excess * np.eye(2)
+            qr = var_u * (pinv @ pinv.T) + (OFF_MODEL_S / dt) * excess * _EYE2
             q[0:2, 0:2] = 0.25 * dt * dt * qr
             q[0:2, 2:4] = q[2:4, 0:2] = 0.5 * dt * qr
             q[2:4, 2:4] = qr
         else:
             # constant pose rates, white angular acceleration (discrete Wiener process)
-            f[0:2, 2:4] = dt * np.eye(2)
+            f[0:2, 2:4] = dt * _EYE2
             va = n.angular_accel**2
-            q[0:2, 0:2] = np.eye(2) * dt**4 / 4.0 * va
-            q[0:2, 2:4] = q[2:4, 0:2] = np.eye(2) * dt**3 / 2.0 * va
-            q[2:4, 2:4] = np.eye(2) * dt**2 * va
+            q[0:2, 0:2] = _EYE2 * dt**4 / 4.0 * va
+            q[0:2, 2:4] = q[2:4, 0:2] = _EYE2 * dt**3 / 2.0 * va
+            q[2:4, 2:4] = _EYE2 * dt**2 * va
         # gyro offset: random walk, faster while the temperature changes
-        q[GYRO_BIAS, GYRO_BIAS] = np.eye(3) * (n.gyro_bias_walk**2 * dt + (n.gyro_tco * dtemp_k) ** 2)
+        q[GYRO_BIAS, GYRO_BIAS] = _EYE3 * (n.gyro_bias_walk**2 * dt + (n.gyro_tco * dtemp_k) ** 2)
         # accelerometer offsets: Gauss-Markov in time and in the angle gravity turned, o' = phi o
         phi = math.exp(-dt / n.offset_tau_s - turn_rad / TURN_RAD)
-        f[7:13, 7:13] = np.eye(6) * phi
+        f[7:13, 7:13] = _EYE6 * phi
         stationary = self.offset_var + (n.accel_scale_error * self.g) ** 2
-        q[7:13, 7:13] = np.eye(6) * ((1.0 - phi * phi) * stationary + (n.accel_tco * dtemp_k) ** 2)
+        q[7:13, 7:13] = _EYE6 * ((1.0 - phi * phi) * stationary + (n.accel_tco * dtemp_k) ** 2)
         # unexplained acceleration: Gauss-Markov, a' = phi_a a
         if accel_var is not None:
             self.accel_var = float(accel_var)
         phi_a = math.exp(-dt / ACCEL_TAU_S)
-        f[ACCEL, ACCEL] = np.eye(3) * phi_a
-        q[ACCEL, ACCEL] = np.eye(3) * ((1.0 - phi_a * phi_a) * self.accel_var)
+        f[ACCEL, ACCEL] = _EYE3 * phi_a
+        q[ACCEL, ACCEL] = _EYE3 * ((1.0 - phi_a * phi_a) * self.accel_var)
         # filterpy's Kalman prediction: x' = F x + B u, P' = F P F^T + Q (then the angles wrapped)
         x, p = self._kf_predict(x, self.P, f, q, u=bu, B=1.0)
         x[OMEGA] = x[OMEGA] % TWO_PI
@@ -589,7 +605,7 @@ class PoseFilter:
         if h is None:
             h = np.zeros((3 * len(sensors), DIM_X))
             for j, k in enumerate(sensors):
-                h[3 * j : 3 * j + 3, OFFSETS[k]] = np.eye(3)
+                h[3 * j : 3 * j + 3, OFFSETS[k]] = _EYE3
                 h[3 * j : 3 * j + 3, ACCEL] = self.mounts[k].T
             self._h_lin[sensors] = h
         return h
@@ -636,9 +652,9 @@ class PoseFilter:
         """A still window: the mean body rate the gyros measured over it (rad/s, offsets
         not removed) is the offset, ``u = b + v`` with ``var`` (rad^2/s^2) per axis."""
         h = np.zeros((3, DIM_X))
-        h[:, GYRO_BIAS] = np.eye(3)
+        h[:, GYRO_BIAS] = _EYE3
         y = np.asarray(mean_rate, float) - self.x[GYRO_BIAS]
-        return self.update_linear(h, y, np.eye(3) * var, force, gate_sigma)
+        return self.update_linear(h, y, _EYE3 * var, force, gate_sigma)
 
     def model_rate(self, u: np.ndarray, var: float, gate_sigma: float | None = None) -> UpdateResult:
         """On the pipe the body cannot turn about ``n = a x c``: the measured rate along
@@ -678,7 +694,7 @@ def bias_floor(
     j = np.concatenate([m.T @ jac[0] for m in mounts])  # stacked, columns d/dalpha, d/domega
     diff = np.concatenate([(f_b - f_b[0]) @ m for m in mounts], axis=-1)  # (poses, 3k)
     jj = j.T @ j
-    jj = jj[::-1, ::-1] + np.eye(2) * 1e-12  # reorder to [omega, alpha]
+    jj = jj[::-1, ::-1] + _EYE2 * 1e-12  # reorder to [omega, alpha]
     cov = bias_std**2 * np.linalg.inv(jj)
     out = cov.copy()
     # angle i moves (segment lo..), the other angle's direction is j[:, other]

@@ -502,8 +502,10 @@ class Tracker:
         update: the body rate across the reading, ``|w x f| / |f| dt``."""
         if u.w_body is None or u.f_body is None:
             return 0.0
-        fn = float(np.linalg.norm(u.f_body))
-        return float(np.linalg.norm(np.cross(u.w_body, u.f_body))) / max(fn, 1e-9) * u.dt
+        w, f = u.w_body, u.f_body
+        cx, cy, cz = w[1] * f[2] - w[2] * f[1], w[2] * f[0] - w[0] * f[2], w[0] * f[1] - w[1] * f[0]
+        fn = math.sqrt(f[0] * f[0] + f[1] * f[1] + f[2] * f[2])
+        return math.sqrt(cx * cx + cy * cy + cz * cz) / max(fn, 1e-9) * u.dt
 
     def lift(self, t_s: float, reason: str) -> dict[str, Any]:
         """Off the pipe: the gyroscope carries the orientation from here; the ``lifted`` event."""
