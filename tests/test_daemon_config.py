@@ -195,3 +195,29 @@ def test_config_writer_round_trips_numpy_values_and_refuses_non_finite(tmp_path)
     path = tmp_path / "c.toml"
     write_config({"pipe": {"od_mm": np.float64(219.1)}, "probe": {"id": "w"}}, path)
     assert load_config(path)["pipe"]["od_mm"] == 219.1
+def test_the_status_says_why_a_unit_is_refused():
+    """An uncalibrated unit: the status record carries the refusal with the numbers and the fix."""
+    import sim
+    from cpe_service.config import config_from_dict
+    from cpe_service.engine import Engine
+    from cpe_service.service.daemon import Daemon
+
+    unit = sim.simulate("uncalibrated", seed=0, duration_s=4.0)
+    daemon = Daemon(config_from_dict(unit.config))
+    daemon._engine = Engine(daemon.config, coverage=True)
+
+    class _Quiet:  # the publisher's seam, without zenoh
+        counters: dict = {}
+
+        def publish_poses(self, poses):
+            pass
+
+        def publish_events(self, events):
+            pass
+
+    daemon._publisher = _Quiet()
+    daemon._process(unit.capture, time.monotonic())
+    st = daemon.status()
+    assert st["quality"] is None
+    assert st["refusal"]["reason"] == "magnitude"
+    assert "cpe calibrate" in st["refusal"]["message"] and "m/s^2" in st["refusal"]["message"]

@@ -183,6 +183,7 @@ class _SessionOpener:
             self.state, self.last_error = "open", None
             self.ready.put(made)
             return
+COVERAGE_IDLE_S = 1.0  # no pose for this long (wall time): what waits for the map's lag is painted
 
 
 class _Rate:
@@ -313,14 +314,15 @@ class Daemon:
         cov = self._engine.coverage
         if cov is None:
             raise EstimationError("this daemon keeps no coverage map")
-        self._update_coverage(0.0)  # what is queued comes before the command
+        self._update_coverage(flush=True)  # what is queued (the map's lag too) comes before the command
         return cov
 
-    def _update_coverage(self, min_interval_s: float = COVERAGE_BATCH_S) -> None:
-        """Paint the coverage map with the poses queued since the last batch and publish
-        the coverage events it gives."""
+    def _update_coverage(self, min_interval_s: float = COVERAGE_BATCH_S, flush: bool = False) -> None:
+        """Paint the coverage map with the poses queued since the last batch (older than
+        ``coverage.smooth_lag_s``, smoothed; ``flush``: all of them) and publish the coverage
+        events it gives."""
         try:
-            out = self._engine.update_coverage(min_interval_s)
+            out = self._engine.update_coverage(min_interval_s, flush=flush)
         except Exception as exc:  # resilience boundary, as in _process
             self.counters["engine_errors"] += 1
             self._log.error("coverage_error", error=repr(exc))
@@ -483,13 +485,6 @@ class Daemon:
             return False
         for rec in out.poses:
             rec[RUN_ID] = self.run_id
-        if self._seq_offset or self._t_offset:
-            for rec in out.poses:
-                rec["seq"] += self._seq_offset
-                rec["t_s"] = round(rec["t_s"] + self._t_offset, 6)
-            for rec in out.events:
-                if isinstance(rec.get("t_s"), (int, float)):
-                    rec["t_s"] = round(rec["t_s"] + self._t_offset, 6)
         if out.poses:
             self._publisher.publish_poses(out.poses)
             self._to_nde(out.poses)
@@ -536,7 +531,7 @@ class Daemon:
         old = self._engine
         cov = old.coverage
         if cov is not None:
-            self._update_coverage(0.0)  # the old stream's last poses
+            self._update_coverage(flush=True)  # the old stream's last poses
             events = list(cov.new_track() or [])
             if events:
                 self._publisher.publish_events(events)
@@ -553,6 +548,7 @@ class Daemon:
         if self._last_pose is not None:
             self._seq_offset = int(self._last_pose["seq"]) + 1
             self._t_offset = float(self._last_pose["t_s"]) + max(now - self._last_pose_at, 0.0)
+        new.set_stream_offsets(self._t_offset, self._seq_offset)  # the engine continues seq and t_s
         self._backsteps = 0
         self._backstep_at = None
         self.counters["stream_restarts"] += 1
@@ -652,6 +648,8 @@ class Daemon:
             "quality": pose.get("quality") if now - self._last_pose_at <= 1.0 else ("lost" if pose else None),
             "flags": pose.get("flags", []) if now - self._last_pose_at <= 1.0 else (["no_recent_pose"] if pose else []),
             "estimator": _plain(est_stats) if isinstance(est_stats, dict) or is_dataclass(est_stats) else None,
+            # why there is no pose on the pipe now (readings at rest that fit no pose), None when placed
+            "refusal": (est_stats.get("refusal") or None) if isinstance(est_stats, dict) else None,
             "view": self._view_geometry(),
         }
 
@@ -818,8 +816,10 @@ class Daemon:
                     self._flush_engine(time.monotonic())
                 self.state = "finished"
                 self._stop.wait(READ_TIMEOUT_S)
-            self._publish_coverage()
             now = time.monotonic()
+            if now - self._last_pose_at > COVERAGE_IDLE_S and self._engine.coverage_pending:
+                self._update_coverage(flush=True)  # the device went quiet: the lag would hold the last poses back
+            self._publish_coverage()
             if now >= next_status:
                 next_status = now + STATUS_PERIOD_S
                 self._publisher.publish_status(self.status(now))

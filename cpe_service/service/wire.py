@@ -30,6 +30,35 @@ gets the latest on joining and recovers -- or is told of -- what it missed.
 Replies come under the queryable's own key, never the query's.  ``run_id`` (pose
 and status) is 12 hex digits, new at each start of the daemon; ``seq`` and
 ``t_s`` start again with it.
+
+A pose's ``quality`` is ``ok``, ``degraded`` or ``lost``; its ``flags`` say why it
+is not ``ok``: :data:`cpe_service.records.POSE_FLAGS` is the list (with the
+integrity monitor's ``inconsistent``, ``off_model`` and ``accelerating``:
+``degraded`` with a widened sigma, ``lost`` when the pipe model plainly does not
+hold).  The estimator's events, :data:`cpe_service.records.ESTIMATOR_EVENTS`,
+include ``integrity`` (the monitor's verdict changed: state, causes), ``refused``
+(readings at rest fit no pose: the reason, the numbers and what to do) and
+``reacquired`` (the filter restarted: a segment boundary).  The ``status``
+message carries ``refusal`` (the latest such reason, null once placed).
+docs/estimation.md describes them.
+
+Pose record (``cpe.pose/1``): the fields of CONVENTIONS "Pose record" plus
+``on_pipe``, ``scanning``, ``track``, ``rates_hz`` (``cpe_service.records``).
+``flags`` name why a pose is not ``ok`` (docs/estimation.md, the reporter) and
+what produced it.  Two flags never appear on the live ``pose`` key, which is
+causal (each pose published once, as estimated, ``seq`` and ``t_s`` increasing):
+
+* ``smoothed``: the estimate and its sigma come from the RTS smoother, with
+  data after the pose's ``t_s`` (``cpe process --smooth``; the live coverage
+  map paints such poses ``coverage.smooth_lag_s`` later);
+* ``backfill``: a pose between the contact and the acquisition of a placement,
+  carried back from the acquired pose by the gyroscope; in ``cpe process
+  --smooth``'s file it stands in place of the ``lost`` pose published at that
+  instant (and takes its ``seq``; before the first placement, the numbers
+  before the first published pose's, counting back from -1).
+
+Both are in files written after the fact and in what the coverage map paints
+(docs/coverage.md "What the map paints").
 """
 
 from __future__ import annotations
