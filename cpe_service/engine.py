@@ -11,12 +11,15 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass, field
+from operator import attrgetter
 from typing import Any
 
 from .config import Config
 from .estimation import Estimator
 
 log = logging.getLogger(__name__)
+
+_T_US = attrgetter("t_us")
 
 
 @dataclass
@@ -51,6 +54,7 @@ class Engine:
             else:
                 self.coverage = CoverageMap(config)
         self.bytes_in = 0
+        self._held: list[Any] = []  # decoded records not given to the estimator yet (see feed)
         # Poses and events queued for the coverage map by deferred feeds.
         self._cov_poses: list[dict[str, Any]] = []
         self._cov_events: list[dict[str, Any]] = []
@@ -64,13 +68,27 @@ class Engine:
         """
         self.bytes_in += len(data)
         records = self.decoder.feed(data)
-        poses, events = self.estimator.feed(records)
+        if not records:
+            return Output()
+        # Records are held until one of them is late enough to finish the next filter
+        # update (the averager's due time; 1 us early, against rounding): feeding the
+        # estimator earlier would only append them, at a fixed cost per feed that a live
+        # device's small reads pay thousands of times a second.  What the estimator
+        # produces, and when, is unchanged; the pose leaves with the packet completing it.
+        held = self._held
+        held.extend(records)
+        if max(map(_T_US, records)) < self.estimator.averager.due_us - 1.0:
+            return Output()
+        self._held = []
+        poses, events = self.estimator.feed(held)
         return self._finish(poses, events, defer_coverage)
 
     def flush(self) -> Output:
         """End of stream: emit the last updates (and run any queued coverage)."""
-        poses, events = self.estimator.flush()
-        return self._finish(poses, events, False)
+        held, self._held = self._held, []
+        poses, events = self.estimator.feed(held) if held else ([], [])
+        more_poses, more_events = self.estimator.flush()
+        return self._finish(poses + more_poses, events + more_events, False)
 
     def update_coverage(self, min_interval_s: float = 0.0) -> Output:
         """Run the coverage map over what deferred feeds queued, once the queued poses

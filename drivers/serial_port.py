@@ -18,6 +18,8 @@ master closed) raises :class:`drivers.device.DeviceLost`; wrap the device in
 
 from __future__ import annotations
 
+import os
+import select
 from typing import Any
 
 import serial  # pyserial
@@ -27,6 +29,7 @@ from cpe_service.errors import DeviceError
 from .device import Device, DeviceLost
 
 DEFAULT_BAUDRATE = 921600
+READ_BYTES = 65536  # the most one read takes (a kernel tty buffer holds 4 KiB)
 
 
 class SerialDevice(Device):
@@ -39,6 +42,15 @@ class SerialDevice(Device):
         except (serial.SerialException, OSError, ValueError) as exc:
             raise DeviceError(f"cannot open serial device {url}: {exc}") from exc
         self._timeout: float | None = 0.0
+        # A port with a file descriptor (a tty, a pty) is read with select + os.read: a
+        # read returns as soon as bytes arrive, and a timeout that changes from read to read
+        # costs nothing (pyserial's reconfigures the port, two termios calls, each time).
+        self._fd: int | None = None
+        if isinstance(self._port, serial.Serial):  # the platform's class, not a URL handler
+            try:
+                self._fd = self._port.fileno()
+            except (AttributeError, NotImplementedError, OSError, serial.SerialException):
+                self._fd = None
 
     @property
     def port(self) -> "serial.SerialBase":
@@ -51,6 +63,8 @@ class SerialDevice(Device):
             self._timeout = timeout
 
     def _read_internal(self, timeout: float | None) -> bytes:
+        if self._fd is not None:
+            return self._read_fd(self._fd, timeout)
         try:
             if timeout == 0:  # poll without reconfiguring the port's timeout (a termios call)
                 waiting = self._port.in_waiting
@@ -69,6 +83,23 @@ class SerialDevice(Device):
             # "waiting"): keep the byte already read; the next read reports the loss.
             return first
         return first + rest
+
+    def _read_fd(self, fd: int, timeout: float | None) -> bytes:
+        """What the descriptor has within ``timeout`` s (None: until bytes come)."""
+        try:
+            ready, _, _ = select.select([fd], [], [], timeout)
+            if not ready:
+                return b""
+            data = os.read(fd, READ_BYTES)  # the port is non-blocking (timeout 0)
+        except BlockingIOError:
+            return b""
+        except InterruptedError:
+            return b""
+        except OSError as exc:  # EIO: the pty master closed, the USB device unplugged
+            raise DeviceLost(f"serial device {self.url} lost: {exc}") from exc
+        if not data:  # readable with nothing to read: the device is gone
+            raise DeviceLost(f"serial device {self.url} lost: readable but returned no data")
+        return data
 
     def _write_internal(self, data: bytes) -> None:
         try:

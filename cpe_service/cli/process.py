@@ -53,6 +53,7 @@ def run(args: argparse.Namespace) -> int:
     from ..config import load_config
     from ..engine import Engine
     from ..errors import ConfigurationError, DeviceError
+    from ..numerics import limit_threads
     from ..records import PoseWriter, pose_format
 
     try:
@@ -79,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
             src.close()
             raise
     engine = Engine(cfg, coverage=True)
+    limit_threads()  # one thread per BLAS pool: the filters' small matrices gain nothing from more
     show = sys.stderr.isatty() and not args.no_progress
     started = time.monotonic()
     last_draw = 0.0

@@ -18,6 +18,7 @@ seen (the two sensors' packets interleave but are not simultaneous), or when
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -90,6 +91,14 @@ class Averager:
         """The grid starts at device time t0_us (the stream's first packet)."""
         if self.t0_us is None:
             self.t0_us = int(t0_us)
+
+    @property
+    def due_us(self) -> float:
+        """Device time (us) from which a sample finishes the next bin: :meth:`pop` returns
+        nothing while every sample and ``now_us`` are earlier (-inf before the origin)."""
+        if self.t0_us is None:
+            return -math.inf
+        return self.t0_us + (self._next_bin + 1) * self.period_us + self.latency_us
 
     def add(
         self,

@@ -4,14 +4,17 @@ One loop on one thread owns the engine; nothing it calls waits for the outside
 world (a device that does not open, a disk that does not sync, a router that is
 not there):
 
-1. read what the device has (at most ``READ_TIMEOUT_S`` of waiting; the device is
-   opened and reopened on a thread of its own, :mod:`drivers.reconnect`), queue it
-   for the raw recording (written and fsync'd by a :class:`~.writer.BackgroundWriter`
-   thread), send it on ``raw`` when enabled;
-2. feed the engine -- not on every read: feeds lock onto the filter's update period
-   (:meth:`Daemon._schedule_feed`), since each costs a fixed amount and a fast device
-   delivers a few packets per read; publish every pose and event at once; send the
-   coverage record when it changed (at most 2 Hz);
+1. read what the device has, as soon as it has it (a blocking read of at most
+   ``READ_TIMEOUT_S``, which returns with the first bytes; the device is opened and
+   reopened on a thread of its own, :mod:`drivers.reconnect`), queue it for the raw
+   recording (written and fsync'd by a :class:`~.writer.BackgroundWriter` thread),
+   send it on ``raw`` when enabled;
+2. feed the engine with every read: it decodes the bytes and holds the records until
+   one finishes a filter update (:meth:`cpe_service.engine.Engine.feed`), so a pose is
+   published with the packet that completes it, and a read that completes nothing
+   costs little more than its decoding; publish every pose and event at once; paint
+   the coverage map in batches after publishing and send its record when it changed
+   (at most 2 Hz);
 3. run the control commands that zenoh's threads queued (reset coverage, new track,
    set pipe OD, still capture, heading hint, grid snapshots); a command that waited
    longer than ``COMMAND_TIMEOUT_S`` was cancelled and answered "not applied", so it
@@ -64,11 +67,9 @@ from .sdnotify import Notifier
 
 _log = logging.getLogger("cpe.daemon")
 
-READ_TIMEOUT_S = 0.02  # the longest the loop waits for bytes: bounds command and stop latency
+READ_TIMEOUT_S = 0.02  # the longest the loop waits for bytes (a read returns with the first): bounds command and stop latency
 STATUS_PERIOD_S = 1.0
 COMMAND_TIMEOUT_S = 3.0
-FEED_RETRY_S = 0.0015  # a feed without a pose is retried this much later (see Daemon._schedule_feed)
-FEED_LEAD_S = 0.0005  # after a pose, the next feed is due this much before a filter period has passed
 RESTART_AFTER_S = 0.3  # bytes without poses after a seq backstep: the device restarted
 COVERAGE_BATCH_S = 0.1  # the coverage map is painted in batches of this much device time, after publishing
 RECORD_CLOSE_S = 0.4  # the longest shutdown waits for the recording's last write and fsync
@@ -256,8 +257,6 @@ class Daemon:
         self._started = time.monotonic()
         self._was_connected = False
         self._last_pose_at = 0.0
-        self._next_feed = 0.0
-        self._period_s = 1.0 / float(config["estimator"]["rate_hz"])
         self._backsteps = 0
         self._backstep_at: float | None = None
         self._seq_offset = 0
@@ -449,17 +448,6 @@ class Daemon:
         self.counters["events"] += 1
 
     # ------------------------------------------------------------------ the loop
-
-    def _schedule_feed(self, produced: bool, now: float) -> None:
-        """When to feed the engine next.  A pose comes once per filter period (1/rate_hz),
-        when the packet that completes its update arrives.  After a feed that gave a pose
-        the next is due a little less than a period later; a feed that gave none is
-        retried ``FEED_RETRY_S`` later.  The feed times lock onto the updates: the added
-        latency converges to within ``FEED_RETRY_S`` and most feeds produce a pose."""
-        if produced:
-            self._next_feed = now + self._period_s - FEED_LEAD_S
-        else:
-            self._next_feed = now + FEED_RETRY_S
 
     def _handle_bytes(self, data: bytes, now: float) -> bool:
         """Record, publish raw, process; True when poses came out."""
@@ -753,10 +741,13 @@ class Daemon:
         from drivers.capture import CaptureWriter
 
         from ..engine import Engine
+        from ..numerics import limit_threads
         from .writer import BackgroundWriter
         from .zenoh_config import build_zenoh_config, exposure_warnings
 
         self._engine = Engine(self.config)
+        pools = limit_threads()  # after the engine's imports loaded numpy's and scipy's BLAS
+        _log.debug(logfmt("numerics", pools=pools))
         build_zenoh_config(self.config, "service")  # a refused configuration is exit 2, before anything runs
         for text in exposure_warnings(self.config):
             _log.warning(logfmt("security", warning=text))
@@ -802,15 +793,7 @@ class Daemon:
             self._drain_commands()
             data = self._device.read(READ_TIMEOUT_S)  # never raises: the reader reconnects
             if data:
-                # Each engine feed has a fixed cost and a fast device delivers a few packets per
-                # read, so bytes are held until the next feed is due (see _schedule_feed).
-                wait = self._next_feed - time.monotonic()
-                if wait > 0:
-                    self._stop.wait(wait)
-                    data += self._device.read(0)
-                now = time.monotonic()
-                produced = self._handle_bytes(data, now)
-                self._schedule_feed(produced, now)
+                self._handle_bytes(data, time.monotonic())
             elif self._device.eof:
                 if not eof_logged:
                     _log.warning(logfmt("capture_finished", url=self.url, bytes=self.counters["bytes"]))
