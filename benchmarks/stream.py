@@ -17,7 +17,7 @@ Latency is reported two ways:
   (the first packet at or past ``t_s + 1/rate_hz``: the averager closes an update bin
   half a period after its end, and ``t_s`` is the bin centre) to the pose's arrival:
   reading, decoding, estimating, publishing and the network hop.  The goal
-  (p99 <= 10 ms) is judged on this.
+  (p99 <= 3 ms, issue 14) is judged on this.
 - ``since t_s``: from the bytes of the sample at the pose's own instant ``t_s``; this
   adds the estimator's averaging window (1/rate_hz, 10 ms at 100 Hz) by design.
 
@@ -26,10 +26,25 @@ core, beside the engine's own share on the same stream (offline); memory is the
 resident set (MiB), sampled every 2 s (``growth`` compares the last quarter of the
 run with the second quarter; runs of 5 minutes or more also print the mean of each sixth).
 
+Start-up (issue 14): ``cpe run`` as the README's first command runs it (no device: the
+simulated probe), connecting to a subscriber that listens before it starts; the time
+from starting the process to the first pose's arrival, with when the daemon logged
+that it had started (imports done, engine built), opened the device and the zenoh
+session.  Three runs each of ``cpe run`` and ``cpe run --view``.
+
+Before and after: ``--against PATH`` runs the same measurements with another
+checkout's ``cpe run`` (its ``.venv/bin/python``) right after this one's, on the
+same simulated stream (the writer and the subscriber are this checkout's), e.g.::
+
+    git worktree add /tmp/cpe-before 746dae4
+    (cd /tmp/cpe-before && python3 -m venv .venv && .venv/bin/pip install -q -e '.[test]')
+    python benchmarks/stream.py --against /tmp/cpe-before
+
 Usage::
 
     python benchmarks/stream.py                 # 1 minute per rate
     python benchmarks/stream.py --minutes 30 --rates 1600
+    python benchmarks/stream.py --startup-only
 
 Timing is printed, never asserted.  The machine is shared: note its load.
 """
@@ -51,10 +66,16 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
+if __name__ == "__main__" and "--engine-child" in sys.argv:  # the engine share of another checkout
+    sys.path.insert(0, os.environ.get("CPE_BENCH_REPO", str(ROOT)))
+elif str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from tests.stream_support import free_port, stop  # noqa: E402  (the end-to-end tests' process helpers)
+
+GOAL_P99_MS = 3.0
+GOAL_CPU = {1600.0: 8.0, 200.0: 5.0}  # % of one core
+GOAL_RSS_MB = 90.0
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 PAGE = os.sysconf("SC_PAGE_SIZE")
@@ -84,6 +105,29 @@ def subscriber_main(connect: str, probe: str, out: str) -> int:
         print("subscribed", flush=True)
         stop.wait()
     np.save(out, np.array([arrivals, np.array(t_s) * 1e9, seqs], dtype=np.float64))
+    return 0
+
+
+def first_pose_main(port: int) -> int:
+    """Listen on ``port`` (a zenoh peer), print ``ready``, then the CLOCK_MONOTONIC ns of
+    the first pose that arrives (any probe), and exit."""
+    import json
+
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("listen/endpoints", json.dumps([f"tcp/127.0.0.1:{port}"]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    got: queue.Queue = queue.Queue()
+    with zenoh.open(conf) as session:
+        sub = session.declare_subscriber("cpe/*/pose", lambda _s: got.put(time.monotonic_ns()))
+        print("ready", flush=True)
+        try:
+            print(got.get(timeout=60.0), flush=True)
+        except queue.Empty:
+            print("none", flush=True)
+        sub.undeclare()
     return 0
 
 
@@ -152,11 +196,22 @@ class Writer:
 # --------------------------------------------------------------------------- /proc sampling
 
 
-def _engine_share_or_nan(odr_hz: float, scenario: str) -> float:
+def python_of(repo: Path) -> str:
+    """The checkout's own interpreter (``.venv/bin/python``), else this one."""
+    venv = repo / ".venv" / "bin" / "python"
+    return str(venv) if venv.exists() else sys.executable
+
+
+def _engine_share_or_nan(odr_hz: float, scenario: str, repo: Path = ROOT) -> float:
+    """:func:`engine_share` run by ``repo``'s interpreter on its own code (NaN if it fails)."""
+    r = subprocess.run(
+        [python_of(repo), str(Path(__file__).resolve()), "--engine-child", str(odr_hz), scenario],
+        cwd=repo, env=dict(os.environ, CPE_BENCH_REPO=str(repo)), capture_output=True, text=True, check=False,
+    )
     try:
-        return engine_share(odr_hz, scenario=scenario)
-    except Exception as exc:  # the engine's working tree mid-edit must not lose a long run's numbers
-        print(f"(engine-only measurement failed: {exc!r})", file=sys.stderr)
+        return float(r.stdout.strip().splitlines()[-1])
+    except (ValueError, IndexError):  # the engine's working tree mid-edit must not lose a long run's numbers
+        print(f"(engine-only measurement failed: {r.stderr[-500:]})", file=sys.stderr)
         return float("nan")
 
 
@@ -182,6 +237,12 @@ def engine_share(odr_hz: float, seconds: float = 20.0, scenario: str = "axial-tr
     r = sim.simulate(scenario, seed=1, duration_s=seconds, odr_hz=odr_hz)
     cfg = config_from_dict({k: v for k, v in r.config.items() if k != "device"})
     engine = Engine(cfg)
+    try:  # as the daemon does (issue 14): one BLAS thread
+        from cpe_service.numerics import limit_threads
+    except ImportError:  # a checkout from before it: the libraries' default
+        pass
+    else:
+        limit_threads()
     step = max(1, int(len(r.capture) / seconds / 100))  # about 10 ms of bytes
     t0 = time.process_time()
     for i in range(0, len(r.capture), step):
@@ -198,7 +259,7 @@ def machine_load() -> str:
 
 
 def run_rate(odr_hz: float, minutes: float, port: int, tmp: Path, warmup_s: float = 5.0,
-             scenario: str = "axial-tracks") -> dict:
+             scenario: str = "axial-tracks", repo: Path = ROOT) -> dict:
     from cpe_service.config import write_config
 
     master, slave = os.openpty()
@@ -214,8 +275,8 @@ def run_rate(odr_hz: float, minutes: float, port: int, tmp: Path, warmup_s: floa
     rate_hz = float(cfg.get("estimator", {}).get("rate_hz", 100.0))
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     daemon = subprocess.Popen(
-        [sys.executable, "-m", "cpe_service", "run", "--config", str(cfg_path), "--log-level", "warning"],
-        cwd=ROOT, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+        [python_of(repo), "-m", "cpe_service", "run", "--config", str(cfg_path), "--log-level", "warning"],
+        cwd=repo, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
     )
     out = tmp / f"poses-{int(odr_hz)}.npy"
     sub = subprocess.Popen(
@@ -292,10 +353,71 @@ def run_rate(odr_hz: float, minutes: float, port: int, tmp: Path, warmup_s: floa
             for part in np.array_split(sw, 6) if len(part)
         ],
         "frames": writer.frames_written,
-        "engine": _engine_share_or_nan(odr_hz, scenario),
+        "engine": _engine_share_or_nan(odr_hz, scenario, repo),
+        "repo": repo.name,
         "load": load_before,
         "daemon_errors": [ln for ln in err.splitlines() if "ERROR" in ln][:3],
     }
+
+
+_LOG_MARKS = ("started", "device_open", "publishing")
+
+
+def startup_once(repo: Path, port: int, view_port: int | None) -> dict:
+    """One ``cpe run`` (simulated probe, as the README's first command) to its first pose."""
+    import datetime
+
+    sub = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "--first-pose", str(port)],
+                           cwd=ROOT, stdout=subprocess.PIPE, text=True)
+    try:
+        assert sub.stdout.readline().strip() == "ready"
+        cmd = [python_of(repo), "-m", "cpe_service", "run", "--connect", f"tcp/127.0.0.1:{port}",
+               "--set", "zenoh.listen=[]", "--probe-id", f"startup{port}", "--log-level", "info"]
+        if view_port is not None:
+            cmd += ["--view", f"127.0.0.1:{view_port}"]
+        t0_wall = time.time()
+        t0 = time.monotonic_ns()
+        daemon = subprocess.Popen(cmd, cwd=repo, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        line = sub.stdout.readline().strip()
+        first = (int(line) - t0) / 1e9 if line.isdigit() else float("nan")
+    finally:
+        stop(sub, signal.SIGTERM, timeout=5)
+        sub.stdout.close()
+    stop(daemon, signal.SIGTERM, timeout=5)
+    err = daemon.stderr.read()
+    daemon.stderr.close()
+    out = {"first_pose": first, "load": machine_load()}
+    for ln in err.splitlines():  # "2026-12-17 11:41:38,698 INFO cpe.daemon: started probe=..."
+        parts = ln.split(" ", 4)
+        if len(parts) == 5 and parts[3] == "cpe.daemon:":
+            mark = parts[4].split(" ", 1)[0]
+            if mark in _LOG_MARKS and mark not in out:
+                at = datetime.datetime.strptime(f"{parts[0]} {parts[1]}", "%Y-%m-%d %H:%M:%S,%f").timestamp()
+                out[mark] = at - t0_wall
+    return out
+
+
+def startup_table(repos: list[Path], runs: int = 3) -> list[str]:
+    lines = [f"start-up: `cpe run` (no device: the simulated probe) to the first pose at a subscriber; "
+             f"{runs} runs each; s from starting the process",
+             f"{'checkout':>14} {'command':>14} | {'first pose':>10} {'median':>7} | {'started':>7} {'device':>7} "
+             f"{'zenoh':>7} | load"]
+    for repo in repos:
+        for view in (False, True):
+            rs = [startup_once(repo, free_port(), free_port() if view else None) for _ in range(runs)]
+            fp = [r["first_pose"] for r in rs]
+            med = float(np.median(fp))
+            last = rs[-1]
+            lines.append(
+                f"{repo.name:>14} {'cpe run --view' if view else 'cpe run':>14} | "
+                f"{' '.join(f'{v:.2f}' for v in fp):>10} {med:7.2f} | "
+                f"{last.get('started', float('nan')):7.2f} {last.get('device_open', float('nan')):7.2f} "
+                f"{last.get('publishing', float('nan')):7.2f} | {last['load']}"
+                + ("   goal <= 2 s: " + ("met" if med <= 2.0 else "MISSED") if repo == repos[0] else "")
+            )
+    lines.append("started: the daemon's 'started' log (imports done, engine built); device: the simulated device "
+                 "open; zenoh: the session open (log times have ms resolution; of the last run)")
+    return lines
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -305,46 +427,72 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--scenario", default="axial-tracks",
                     help="simulator scenario streamed in a loop (default axial-tracks: a new coverage track every "
                          "few seconds; 'static' adds none, which isolates the pipeline's own memory)")
+    ap.add_argument("--against", type=Path, action="append", default=[],
+                    help="another checkout measured right after this one (repeatable; its .venv/bin/python)")
+    ap.add_argument("--repo", type=Path, default=ROOT, help="the checkout measured first (default: this one)")
+    ap.add_argument("--startup-only", action="store_true", help="only the start-up table")
+    ap.add_argument("--no-startup", action="store_true", help="skip the start-up table")
     ap.add_argument("--subscriber", nargs=3, metavar=("CONNECT", "PROBE", "OUT"), help=argparse.SUPPRESS)
+    ap.add_argument("--first-pose", type=int, help=argparse.SUPPRESS)
+    ap.add_argument("--engine-child", nargs=2, help=argparse.SUPPRESS)
     a = ap.parse_args(argv)
     if a.subscriber:
         return subscriber_main(*a.subscriber)
+    if a.first_pose:
+        return first_pose_main(a.first_pose)
+    if a.engine_child:
+        print(engine_share(float(a.engine_child[0]), scenario=a.engine_child[1]))
+        return 0
 
+    repos = [a.repo.resolve()] + [p.resolve() for p in a.against]
+    startup = [] if a.no_startup else startup_table(repos)
+    if a.startup_only:
+        print("\n".join(startup))
+        return 0
     rows = []
     with tempfile.TemporaryDirectory(prefix="cpe-bench-") as d:
         for odr in a.rates:
-            rows.append(run_rate(odr, a.minutes, free_port(), Path(d), scenario=a.scenario))
+            for repo in repos:
+                rows.append(run_rate(odr, a.minutes, free_port(), Path(d), scenario=a.scenario, repo=repo))
+    print("\n".join(startup))
+    print()
     print(f"streaming benchmark: pty -> cpe run -> zenoh (tcp 127.0.0.1) -> subscriber process; "
           f"{a.minutes:g} min per rate after 5 s warm-up; scenario {a.scenario}; {os.cpu_count()} CPUs")
-    hdr = (f"{'sensors':>10} {'poses':>7} {'lost':>5} {'pose Hz':>8} | {'pipeline latency ms':^25} | "
+    hdr = (f"{'checkout':>14} {'sensors':>10} {'poses':>7} {'lost':>5} {'pose Hz':>8} | {'pipeline latency ms':^25} | "
            f"{'since t_s ms':^13} | {'daemon CPU':>10} {'engine':>7} | {'RSS MiB start/max/growth':>24} | load before")
     print(hdr)
-    print(f"{'':>10} {'':>7} {'':>5} {'':>8} | {'p50':>7} {'p99':>8} {'max':>8} | {'p50':>6} {'p99':>6} | "
+    print(f"{'':>14} {'':>10} {'':>7} {'':>5} {'':>8} | {'p50':>7} {'p99':>8} {'max':>8} | {'p50':>6} {'p99':>6} | "
           f"{'% core':>10} {'% core':>7} | {'':>24} |")
     print("-" * len(hdr))
     for r in rows:
         print(
-            f"{'2x' + format(r['odr'], '.0f') + ' Hz':>10} {r['poses']:7d} {r['lost']:5d} {r['pose_hz']:8.1f} | "
+            f"{r['repo']:>14} {'2x' + format(r['odr'], '.0f') + ' Hz':>10} {r['poses']:7d} {r['lost']:5d} {r['pose_hz']:8.1f} | "
             f"{r['p50']:7.2f} {r['p99']:8.2f} {r['max']:8.2f} | {r['age_p50']:6.1f} {r['age_p99']:6.1f} | "
             f"{r['cpu']:10.1f} {r['engine']:7.1f} | {r['rss_start']:7.1f} {r['rss_max']:7.1f} {r['rss_growth']:+8.1f} | {r['load']}"
         )
     for r in rows:
         if r["minutes"] >= 5:
             marks = "  ".join(f"{m:4.1f} min {v:6.1f}" for m, v in r["rss_timeline"])
-            print(f"  2x{r['odr']:.0f} Hz RSS MiB, mean of each sixth of the run up to: {marks}")
-    print("engine: the decoder+estimator+coverage alone on the same stream in 10 ms chunks (offline), the floor under 'daemon'")
-    print("goals: pipeline p99 <= 10 ms; <= 25 % of one core at 2x1600 Hz; <= 120 MB resident (read as MiB), no growth")
+            print(f"  {r['repo']} 2x{r['odr']:.0f} Hz RSS MiB, mean of each sixth of the run up to: {marks}")
+    print("engine: the decoder+estimator+coverage alone on the same stream in 10 ms chunks (offline, one BLAS "
+          "thread where the checkout sets it), the floor under 'daemon'")
+    print(f"goals (issue 14): pipeline p99 <= {GOAL_P99_MS:g} ms, no pose lost; daemon <= "
+          f"{GOAL_CPU[1600.0]:g} % of one core at 2x1600 Hz, <= {GOAL_CPU[200.0]:g} % at 2x200 Hz (over 10 minutes); "
+          f"<= {GOAL_RSS_MB:g} MB resident (read as MiB), no growth (over 30 minutes)")
     for r in rows:
         verdict = []
-        if r["p99"] > 10:
-            verdict.append(f"p99 {r['p99']:.1f} ms > 10")
-        if r["odr"] >= 1600 and r["cpu"] > 25:
-            verdict.append(f"CPU {r['cpu']:.0f} % > 25")
-        if r["rss_max"] > 120:
-            verdict.append(f"RSS {r['rss_max']:.0f} MiB > 120")
+        if r["p99"] > GOAL_P99_MS:
+            verdict.append(f"p99 {r['p99']:.1f} ms > {GOAL_P99_MS:g}")
+        if r["lost"]:
+            verdict.append(f"{r['lost']} poses lost")
+        goal_cpu = GOAL_CPU.get(r["odr"])
+        if goal_cpu is not None and r["cpu"] > goal_cpu:
+            verdict.append(f"CPU {r['cpu']:.1f} % > {goal_cpu:g}")
+        if r["rss_max"] > GOAL_RSS_MB:
+            verdict.append(f"RSS {r['rss_max']:.0f} MiB > {GOAL_RSS_MB:g}")
         if r["daemon_errors"]:
             verdict.append("daemon errors: " + "; ".join(r["daemon_errors"]))
-        print(f"  2x{r['odr']:.0f} Hz: {'all goals met' if not verdict else 'MISSED: ' + ', '.join(verdict)}")
+        print(f"  {r['repo']} 2x{r['odr']:.0f} Hz: {'all goals met' if not verdict else 'MISSED: ' + ', '.join(verdict)}")
     return 0
 
 

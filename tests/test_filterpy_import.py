@@ -75,3 +75,22 @@ def test_an_already_imported_filterpy_is_used_as_it_is():
         """
     )
     assert got == {"same": True, "stats": "module"}
+
+
+def test_discrete_bayes_is_deferred_and_still_works():
+    got = _run(
+        """
+        import json, sys
+        import numpy as np
+        from cpe_service.estimation.filterpy_import import filterpy_kalman
+        filterpy_kalman()
+        before = "scipy.ndimage" in sys.modules
+        import filterpy
+        prior = filterpy.discrete_bayes.predict(np.array([0.0, 1.0, 0.0]), 1, np.array([1.0]))
+        import filterpy.discrete_bayes
+        print(json.dumps({"before": before, "after": "scipy.ndimage" in sys.modules, "prior": prior.tolist(),
+                          "real": type(filterpy.discrete_bayes).__name__}))
+        """
+    )
+    assert got["before"] is False and got["after"] is True
+    assert got["prior"] == [0.0, 0.0, 1.0] and got["real"] == "module"

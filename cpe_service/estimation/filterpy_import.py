@@ -18,6 +18,10 @@ and ``filterpy.stats.X`` through the package attribute forwards to it.
 Behaviour is unchanged; only the cost moves to the first caller that needs
 it.  If filterpy or scipy.stats is already imported there is nothing to
 save and filterpy is imported normally.
+
+``filterpy.discrete_bayes`` is deferred the same way: it imports
+scipy.ndimage (0.17 s of the daemon's start-up, issue 14) for histogram
+filters that CPE never runs.
 """
 
 from __future__ import annotations
@@ -28,25 +32,31 @@ import threading
 import types
 
 _STATS = "filterpy.stats"
+_DEFERRED = (_STATS, "filterpy.discrete_bayes")  # subpackages that filterpy's __init__ imports, CPE never uses
 _lock = threading.Lock()
+
+
+def _real(name: str) -> types.ModuleType:
+    """The real module ``name`` (imported on first call)."""
+    module = sys.modules.get(name)
+    if isinstance(module, _Deferred):
+        raise ImportError(f"{name} was used while filterpy itself was being imported")
+    return importlib.import_module(name)
 
 
 def _real_stats() -> types.ModuleType:
     """The real ``filterpy.stats`` (imported on first call)."""
-    module = sys.modules.get(_STATS)
-    if isinstance(module, _DeferredStats):
-        raise ImportError("filterpy.stats was used while filterpy itself was being imported")
-    return importlib.import_module(_STATS)
+    return _real(_STATS)
 
 
-class _DeferredStats(types.ModuleType):
-    """Stands in for ``filterpy.stats``; every attribute comes from the real module."""
+class _Deferred(types.ModuleType):
+    """Stands in for a filterpy subpackage; every attribute comes from the real module."""
 
     def __getattr__(self, name: str):
         if name.startswith("__"):
             # the import machinery probes __path__, __spec__, ... : not the real module's
             raise AttributeError(name)
-        return getattr(_real_stats(), name)
+        return getattr(_real(self.__name__), name)
 
 
 def _logpdf(*args, **kwargs):
@@ -59,14 +69,18 @@ def filterpy_kalman() -> types.ModuleType:
     with _lock:
         if "filterpy" in sys.modules or "scipy.stats" in sys.modules:
             return importlib.import_module("filterpy.kalman")
-        placeholder = _DeferredStats(_STATS, "filterpy.stats, loaded on first use (see cpe_service.estimation.filterpy_import)")
-        placeholder.logpdf = _logpdf
-        sys.modules[_STATS] = placeholder
+        placeholders = {
+            name: _Deferred(name, f"{name}, loaded on first use (see cpe_service.estimation.filterpy_import)")
+            for name in _DEFERRED
+        }
+        placeholders[_STATS].logpdf = _logpdf
+        sys.modules.update(placeholders)
         try:
             return importlib.import_module("filterpy.kalman")
         finally:
-            if sys.modules.get(_STATS) is placeholder:
-                del sys.modules[_STATS]
+            for name, placeholder in placeholders.items():
+                if sys.modules.get(name) is placeholder:
+                    del sys.modules[name]
 
 
 def filterpy_common() -> types.ModuleType:
