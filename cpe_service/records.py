@@ -73,6 +73,9 @@ EVENT_NAMES: frozenset[str] = frozenset(
         "drift_warning",
         "incline_mismatch",
         "run_started",
+        "integrity",
+        "reacquired",
+        "refused",
     }
 )
 
