@@ -32,6 +32,7 @@ shape; vectors gain a trailing axis of 3 and rotations two trailing axes of
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -233,10 +234,49 @@ def contacts(alpha, omega, probe: Probe, pipe: Pipe) -> Contacts:
 
 def body_rotation(alpha, omega, probe: Probe, pipe: Pipe) -> np.ndarray:
     """R_PB, shape (..., 3, 3): columns are the body axes x, y, z in P."""
+    if np.ndim(alpha) == 0 and np.ndim(omega) == 0:
+        r = _body_rotation_one(float(alpha), float(omega), probe, pipe)
+        if r is not None:
+            return r
     a, w = _as_angles(alpha, omega)
     top = _top(a, probe, pipe)
     r0 = np.stack([top.x, top.y, top.z], -1)
     return rot_x(w) @ r0
+
+
+def _body_rotation_one(alpha: float, omega: float, probe: Probe, pipe: Pipe) -> np.ndarray | None:
+    """:func:`body_rotation` of one pose (rad) without the array machinery (the filters
+    ask for one pose per update): the same operations in the same order on floats, so
+    the same bits (tests/test_geometry_fast.py).  None where the pose is not finite or
+    the probe cannot rest on three contacts: the array path raises with the reason."""
+    if not (math.isfinite(alpha) and math.isfinite(omega)):
+        return None
+    r = pipe.radius_m
+    h = 0.5 * probe.track_m
+    l = probe.length_m
+    ca, sa = float(np.cos(alpha)), float(np.sin(alpha))  # numpy's cos/sin, as the array path
+    zd2 = r * r - (h * ca) ** 2
+    if not zd2 > 0:
+        return None
+    z_d = math.sqrt(zd2)
+    k = (l * sa) ** 2 - (h * ca) ** 2
+    disc = z_d * z_d - (ca * ca) * k
+    if not disc >= 0:
+        return None
+    t = -k / (z_d + math.sqrt(disc))
+    q = t / l
+    if not abs(q) <= 1.0:
+        return None
+    p = math.sqrt(max(1.0 - q * q, 0.0))
+    x0, x1, x2 = p * ca, p * sa, q
+    y0, y1 = -sa, ca
+    # z = x X y with y2 = 0, as np.cross computes it
+    z0 = x1 * 0.0 - x2 * y1
+    z1 = x2 * y0 - x0 * 0.0
+    z2 = x0 * y1 - x1 * y0
+    r0 = np.array([[x0, y0, z0], [x1, y1, z1], [x2, 0.0, z2]])
+    cw, sw = float(np.cos(omega)), float(np.sin(omega))
+    return np.array([[1.0, 0.0, 0.0], [0.0, cw, -sw], [0.0, sw, cw]]) @ r0
 
 
 def specific_force_body(alpha, omega, probe: Probe, pipe: Pipe, g: float = STANDARD_GRAVITY) -> np.ndarray:
