@@ -2,7 +2,9 @@
 
 The ROI is cut out of the grid as a window of rows (arc, starting at the ROI's
 first row, possibly passing 12:00) and columns (axial).  Uncovered cells are
-labelled with :func:`scipy.ndimage.label`, 8-connected (cells touching at a
+labelled by :func:`label8` (what ``scipy.ndimage.label`` with a 3 x 3 structure
+gives, without importing scipy.ndimage: 0.5 s of CPU here, once, on the daemon's
+loop at the first track's end; issue 14), 8-connected (cells touching at a
 corner belong to one gap, so a thin diagonal sliver between two skewed tracks
 is one gap, not a row of specks).  When the ROI spans the whole circumference
 the first and last rows are neighbours too: labels that meet across 12:00 are
@@ -37,6 +39,74 @@ class Gap:
     col0: int
     col1: int
     cells: int
+
+
+def label8(mask: np.ndarray) -> tuple[np.ndarray, int]:
+    """8-connected components of a 2-D boolean array, as ``scipy.ndimage.label(mask,
+    structure=np.ones((3, 3)))`` numbers them: ``(labels, n)``, labels int32 of the
+    mask's shape, 0 off the mask, 1..n in the raster order of each component's first cell.
+
+    Runs of cells along the rows are the nodes; a run touches a run of the next row
+    when their column spans overlap or meet at a corner; each component of runs is
+    named after its first run (:func:`_components`) and each cell takes its run's name.
+    """
+    m = np.asarray(mask, dtype=bool)
+    if m.ndim != 2:
+        raise ValueError(f"label8 takes a 2-D array, got shape {m.shape}")
+    labels = np.zeros(m.shape, dtype=np.int32)
+    rows, cols = m.shape
+    if not m.any():
+        return labels, 0
+    edge = np.diff(np.pad(m, ((0, 0), (1, 1))).view(np.int8), axis=1)
+    run_row, start = np.nonzero(edge == 1)  # raster order; the run covers [start, end)
+    end = np.nonzero(edge == -1)[1]
+    n_runs = run_row.size
+    # Runs b of row r + 1 touching run a of row r: start_b <= end_a and end_b >= start_a.
+    # With keys row * width + column (runs sorted within a row by start and by end),
+    # they are the contiguous index range [lo, hi).
+    width = cols + 2
+    start_key = run_row * width + start
+    end_key = run_row * width + end
+    lo = np.searchsorted(end_key, (run_row + 1) * width + start, side="left")
+    hi = np.searchsorted(start_key, (run_row + 1) * width + end, side="right")
+    count = np.maximum(hi - lo, 0)
+    a = np.repeat(np.arange(n_runs), count)
+    b = np.repeat(lo - np.cumsum(count) + count, count) + np.arange(int(count.sum()))
+    root = _components(n_runs, a, b)
+    is_root = root == np.arange(n_runs)
+    number = np.cumsum(is_root).astype(np.int32)  # roots numbered in raster order of their first run
+    labels[m] = np.repeat(number[root], end - start)  # cells of the mask in raster order, run by run
+    return labels, int(is_root.sum())
+
+
+def _components(n: int, a: np.ndarray, b: np.ndarray, rounds: int = 64) -> np.ndarray:
+    """For each of ``n`` nodes joined by the edges ``(a[i], b[i])``, the smallest node of
+    its component.  Label propagation with pointer jumping (numpy, a few rounds for the
+    shapes of coverage gaps); a component still not settled after ``rounds`` (a long
+    spiral) is finished by union-find over the edges."""
+    lab = np.arange(n)
+    for _ in range(rounds):
+        m = np.minimum(lab[a], lab[b])
+        new = lab.copy()
+        np.minimum.at(new, a, m)
+        np.minimum.at(new, b, m)
+        new = new[new]  # a node's label is a node of its component, smaller: jump to its label
+        if np.array_equal(new, lab):
+            return lab
+        lab = new
+    parent = lab.tolist()
+
+    def find(x: int) -> int:
+        while parent[x] != x:
+            parent[x] = parent[parent[x]]
+            x = parent[x]
+        return x
+
+    for i, j in zip(a.tolist(), b.tolist()):
+        ri, rj = find(i), find(j)
+        if ri != rj:
+            parent[max(ri, rj)] = min(ri, rj)
+    return np.array([find(i) for i in range(n)])
 
 
 def _merge_wrapped(labels: np.ndarray, n: int) -> np.ndarray:
@@ -76,11 +146,9 @@ def find_gaps(uncovered: np.ndarray, wrap_rows: bool) -> list[Gap]:
     Returns:
         Gaps of at least :data:`MIN_GAP_CELLS` cells, largest first.
     """
-    from scipy import ndimage
-
     if uncovered.size == 0 or not uncovered.any():
         return []
-    labels, n = ndimage.label(uncovered, structure=np.ones((3, 3), dtype=bool))
+    labels, n = label8(uncovered)
     rows_n = uncovered.shape[0]
     if wrap_rows and rows_n > 1 and n > 1:
         root = _merge_wrapped(labels, n)
@@ -136,12 +204,10 @@ def label_gap_cells(
         uint16 (rows, cols): 0 outside every gap, ``k + 1`` in ``gaps[k]`` (the first
         gap listed wins where boxes overlap).
     """
-    from scipy import ndimage
-
     out = np.zeros(covered.shape, dtype=np.uint16)
     if not gaps or covered.size == 0:
         return out
-    labels, n = ndimage.label(~covered, structure=np.ones((3, 3), dtype=bool))
+    labels, n = label8(~covered)
     if n == 0:
         return out
     for k in range(len(gaps) - 1, -1, -1):

@@ -115,24 +115,29 @@ class Averager:
         """Append N samples (arrays of length N; accel/gyro (N, 3) sensor frame,
         m/s^2 and rad/s, accel_raw (N, 3) the integer counts, temp_c (N,) degC,
         0 when not given)."""
-        if len(t_us) == 0:
+        n = len(t_us)
+        if n == 0:
             return
-        temp_c = np.zeros(len(t_us)) if temp_c is None else np.asarray(temp_c, dtype=float)
-        t_us = np.asarray(t_us, dtype=np.int64)
         if self.t0_us is None:
             self.t0_us = int(t_us[0])
-        sensor = np.asarray(sensor, dtype=np.int64)
-        keep = (sensor == 0) | (sensor == 1)
+        # One (N, 13) float block per call (columns: see _COLUMNS): every later step cuts
+        # and joins one array instead of seven.  Device times and raw counts are integers
+        # far below 2^53, exact in float64.
+        block = np.empty((n, _NCOL))
+        block[:, _T] = t_us
+        block[:, _SENSOR] = sensor
+        block[:, _FLAGS] = flags
+        block[:, _ACCEL] = accel
+        block[:, _GYRO] = gyro
+        block[:, _RAW] = accel_raw
+        block[:, _TEMP] = 0.0 if temp_c is None else temp_c
+        s = block[:, _SENSOR]
+        keep = (s == 0.0) | (s == 1.0)
         if not keep.all():
-            t_us, sensor = t_us[keep], sensor[keep]
-            flags, accel, gyro, accel_raw = flags[keep], accel[keep], gyro[keep], accel_raw[keep]
-            temp_c = temp_c[keep]
-        self._parts.append(
-            (t_us, sensor, np.asarray(flags, dtype=np.int64), np.asarray(accel, float), np.asarray(gyro, float),
-             np.asarray(accel_raw, dtype=np.int64), temp_c)
-        )
-        if t_us.size:
-            self._latest_us = max(self._latest_us, float(t_us.max()))
+            block = block[keep]
+        if len(block):
+            self._parts.append(block)
+            self._latest_us = max(self._latest_us, float(block[:, _T].max()))
 
     def pop(self, flush: bool = False, now_us: float | None = None) -> Bins:
         """Finished bins, oldest first (possibly none).
@@ -145,82 +150,82 @@ class Averager:
         latest = self._latest_us if now_us is None else max(self._latest_us, float(now_us))
         if self.t0_us is None:
             return _empty()
-        if self._parts:
-            cols = [np.concatenate(c) for c in zip(*self._parts)] if len(self._parts) > 1 else list(self._parts[0])
-        else:
-            cols = [np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64),
-                    np.zeros((0, 3)), np.zeros((0, 3)), np.zeros((0, 3), np.int64), np.zeros(0)]
-        t_us, sensor, flags, accel, gyro, raw, temp = cols
-        k = np.floor((t_us - self.t0_us) / self.period_us).astype(np.int64)
+        parts = self._parts
+        block = (np.concatenate(parts) if len(parts) > 1 else parts[0]) if parts else np.empty((0, _NCOL))
+        k = np.floor((block[:, _T] - self.t0_us) / self.period_us).astype(np.int64)
         late = k < self._next_bin
         if late.any():
             self.late_samples += int(late.sum())
             keep = ~late
-            t_us, sensor, flags, accel, gyro, raw, temp, k = (
-                c[keep] for c in (t_us, sensor, flags, accel, gyro, raw, temp, k)
-            )
+            block, k = block[keep], k[keep]
         if flush:
             last = int(k.max()) if k.size else self._next_bin - 1
         else:
             last = int(np.floor((latest - self.latency_us - self.t0_us) / self.period_us)) - 1
         if last < self._next_bin:
-            self._parts = [(t_us, sensor, flags, accel, gyro, raw, temp)] if t_us.size else []
+            self._parts = [block] if len(block) else []
             return _empty()
         done = k <= last
-        rest = ~done
-        self._parts = [tuple(c[rest] for c in (t_us, sensor, flags, accel, gyro, raw, temp))] if rest.any() else []
+        if done.all():
+            self._parts = []
+        else:
+            self._parts = [block[~done]]
+            block, k = block[done], k[done]
         first = self._next_bin
         self._next_bin = last + 1
-        return self._reduce(
-            first, last, k[done], sensor[done], flags[done], accel[done], gyro[done], raw[done], temp[done]
-        )
+        return self._reduce(first, last, k, block)
 
-    def _reduce(self, first, last, k, sensor, flags, accel, gyro, raw, temp) -> Bins:
+    def _reduce(self, first: int, last: int, k: np.ndarray, block: np.ndarray) -> Bins:
         nb = last - first + 1
+        n = len(k)
+        sensor = block[:, _SENSOR].astype(np.int64)
+        flags = block[:, _FLAGS].astype(np.int64)
         cell = (k - first) * 2 + sensor  # (bin, sensor) cell index
         ncell = nb * 2
         a_ok = ((flags & FLAG_ACCEL_VALID) != 0) & ((flags & FLAG_ACCEL_SATURATED) == 0)
-        g_ok = (flags & FLAG_GYRO_VALID) != 0
-        sat = (flags & FLAG_ACCEL_SATURATED) != 0
         # calibration per sample: corrected = M (raw - bias), one matrix per sensor
+        accel = block[:, _ACCEL]
         corr = np.where(
             (sensor == 0)[:, None],
             (accel - self.bias[0]) @ self.matrix[0].T,
             (accel - self.bias[1]) @ self.matrix[1].T,
         )
-        wa = a_ok.astype(float)[:, None]
-        wg = g_ok.astype(float)[:, None]
-        rawf = raw.astype(float)
         # Every per-cell sum at once: S = onehot(cell) @ Q, Q's columns being
         # [1, a_ok, g_ok, sat, corr*wa (3), corr^2*wa (3), gyro*wg (3), raw (3), raw^2 (3), temp].
-        q = np.concatenate(
-            [np.ones((len(cell), 1)), wa, wg, sat.astype(float)[:, None], corr * wa, corr**2 * wa, gyro * wg, rawf, rawf**2,
-             temp[:, None]],
-            axis=1,
-        )
-        onehot = np.zeros((ncell, len(cell)))
-        onehot[cell, np.arange(len(cell))] = 1.0
+        q = np.empty((n, 20))
+        q[:, 0] = 1.0
+        q[:, 1] = a_ok
+        q[:, 2] = (flags & FLAG_GYRO_VALID) != 0
+        q[:, 3] = (flags & FLAG_ACCEL_SATURATED) != 0
+        wa = q[:, 1:2]
+        np.multiply(corr, wa, out=q[:, 4:7])
+        np.multiply(np.square(corr), wa, out=q[:, 7:10])
+        np.multiply(block[:, _GYRO], q[:, 2:3], out=q[:, 10:13])
+        q[:, 13:16] = block[:, _RAW]
+        np.square(block[:, _RAW], out=q[:, 16:19])
+        q[:, 19] = block[:, _TEMP]
+        onehot = np.zeros((ncell, n))
+        onehot[cell, np.arange(n)] = 1.0
         s = onehot @ q
         n_tot, n_a, n_g, n_sat = s[:, 0], s[:, 1], s[:, 2], s[:, 3]
-        s1, s2, gs = s[:, 4:7], s[:, 7:10], s[:, 10:13]
         with np.errstate(invalid="ignore", divide="ignore"):
-            mean = s1 / n_a[:, None]
-            var = np.maximum(s2 / n_a[:, None] - mean**2, 0.0).mean(-1)
-            gmean = gs / n_g[:, None]
+            mean = s[:, 4:7] / n_a[:, None]
+            var = np.maximum(s[:, 7:10] / n_a[:, None] - np.square(mean), 0.0).mean(-1)
+            gmean = s[:, 10:13] / n_g[:, None]
             tmean = s[:, 19] / n_tot
-        var = np.where(n_a > 0, var, np.nan)
+        var[n_a <= 0] = np.nan
         # frozen: >= 2 samples and every raw accel value in the cell equal, i.e.
         # n sum(x^2) - (sum x)^2 == 0 on each axis (exact: integer counts, sums < 2^53)
-        spread = n_tot[:, None] * s[:, 16:19] - s[:, 13:16] ** 2
-        frozen = (n_tot >= 2) & np.all(spread == 0, axis=-1)
+        spread = n_tot[:, None] * s[:, 16:19] - np.square(s[:, 13:16])
+        frozen = (n_tot >= 2) & (spread == 0).all(axis=-1)
         idx = np.arange(first, last + 1, dtype=np.int64)
-        t_c = self.t0_us + (idx + 0.5) * self.period_us
+        counts = s[:, :3].astype(np.int64)
         return Bins(
             index=idx,
-            t_us=t_c,
-            n_accel=n_a.reshape(nb, 2).astype(np.int64),
-            n_gyro=n_g.reshape(nb, 2).astype(np.int64),
-            n_total=n_tot.reshape(nb, 2).astype(np.int64),
+            t_us=self.t0_us + (idx + 0.5) * self.period_us,
+            n_accel=counts[:, 1].reshape(nb, 2),
+            n_gyro=counts[:, 2].reshape(nb, 2),
+            n_total=counts[:, 0].reshape(nb, 2),
             accel=mean.reshape(nb, 2, 3),
             accel_var=var.reshape(nb, 2),
             gyro=gmean.reshape(nb, 2, 3),
@@ -228,6 +233,12 @@ class Averager:
             frozen=frozen.reshape(nb, 2),
             temp_c=tmean.reshape(nb, 2),
         )
+
+
+#: The sample block's columns: device time (us), sensor, flags, accel (3, m/s^2),
+#: gyro (3, rad/s), raw accel counts (3), die temperature (degC).
+_T, _SENSOR, _FLAGS, _ACCEL, _GYRO, _RAW, _TEMP = 0, 1, 2, slice(3, 6), slice(6, 9), slice(9, 12), 12
+_NCOL = 13
 
 
 def _empty() -> Bins:
