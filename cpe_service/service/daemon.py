@@ -19,7 +19,9 @@ not there):
    set pipe OD, still capture, heading hint, grid snapshots); a command that waited
    longer than ``COMMAND_TIMEOUT_S`` was cancelled and answered "not applied", so it
    never runs late;
-4. every second: ``status``, the systemd watchdog fed.
+4. right after a pose has left (the next is a filter period away) or while no bytes
+   come: the coverage record when due, and every second ``status`` and the systemd
+   watchdog; so nothing periodic runs between a packet and the pose it completes.
 
 The zenoh session is opened by a thread of its own (:class:`_SessionOpener`), retried
 with backoff up to ``zenoh.retry_max_s`` while it cannot open (in client mode no
@@ -48,6 +50,7 @@ import logging
 import os
 import queue
 import socket
+import sys
 import threading
 import time
 import uuid
@@ -71,6 +74,8 @@ READ_TIMEOUT_S = 0.02  # the longest the loop waits for bytes (a read returns wi
 STATUS_PERIOD_S = 1.0
 COMMAND_TIMEOUT_S = 3.0
 RESTART_AFTER_S = 0.3  # bytes without poses after a seq backstep: the device restarted
+CHORES_LATE_S = 0.05  # the periodic work waits for a pose to have left at most this long (see _loop)
+SWITCH_INTERVAL_S = 0.001  # the interpreter's thread switch interval while the daemon runs (see run)
 COVERAGE_BATCH_S = 0.1  # the coverage map is painted in batches of this much device time, after publishing
 RECORD_CLOSE_S = 0.4  # the longest shutdown waits for the recording's last write and fsync
 OPEN_RETRY_INITIAL_S = 0.25  # first wait before opening the zenoh session again (doubling to zenoh.retry_max_s)
@@ -759,6 +764,11 @@ class Daemon:
                 raise ConfigurationError(f"device.record: {exc}") from exc
             self._record = BackgroundWriter(capture, name=str(rec_path))
         self._publisher = _Offline()
+        # Other Python threads (the live view's asyncio loop, the .nde and recording writers, an
+        # i2c:// transport's FIFO reader) hand the interpreter back within this, not the default
+        # 5 ms: the loop's pose, and a FIFO read, wait for the GIL at most this long.
+        switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(switch_interval, SWITCH_INTERVAL_S))
         try:
             if self.config["nde"]["path"]:
                 # the daemon wires the parts: the live .nde writer (report layer) is loaded only when asked for
@@ -778,6 +788,7 @@ class Daemon:
             self.state = "stopped"
             self.notifier.stopping()
             self._shutdown()
+            sys.setswitchinterval(switch_interval)
         if self._opener_thread.error is not None:
             raise self._opener_thread.error
         return 0
@@ -786,14 +797,15 @@ class Daemon:
         wd = self.notifier.watchdog_interval_s
         next_status = 0.0
         next_wd = 0.0
+        next_chores = 0.0
         eof_logged = False
         while not self._stop.is_set():
-            now = time.monotonic()
             self._adopt_publisher()
             self._drain_commands()
             data = self._device.read(READ_TIMEOUT_S)  # never raises: the reader reconnects
+            produced = False
             if data:
-                self._handle_bytes(data, time.monotonic())
+                produced = self._handle_bytes(data, time.monotonic())
             elif self._device.eof:
                 if not eof_logged:
                     _log.warning(logfmt("capture_finished", url=self.url, bytes=self.counters["bytes"]))
@@ -801,6 +813,13 @@ class Daemon:
                     self._flush_engine(time.monotonic())
                 self.state = "finished"
                 self._stop.wait(READ_TIMEOUT_S)
+            now = time.monotonic()
+            # The periodic work (the coverage record, status, watchdog) runs right after a
+            # pose has left, when the next one is a filter period away, or while no bytes
+            # come: never between a packet and the pose it completes (at most CHORES_LATE_S late).
+            if not (produced or not data or now >= next_chores):
+                continue
+            next_chores = now + CHORES_LATE_S
             self._publish_coverage()
             now = time.monotonic()
             if now >= next_status:
