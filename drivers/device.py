@@ -139,7 +139,7 @@ def url_kind(url: str) -> str:
 _TRANSPORTS = {
     "serial": ("drivers.serial_port", "SerialDevice"),
     "file": ("drivers.file_capture", "FileDevice"),
-    "i2c": ("drivers.i2c", "I2cDevice"),
+    "i2c": ("drivers.i2c", "open_i2c"),
 }
 
 

@@ -37,6 +37,12 @@ URL grammar
   with each sensor's z axis up and not move); default 0.
 - ``serial``: the serial string of the device info packet; default
   ``I2C-BUS``.
+- ``reader``: ``process`` (default): the bus is polled by a process of its
+  own (:mod:`drivers.i2c_process`, real-time priority where the system allows
+  it), which pipes the packets to this one, so the FIFOs are drained on time
+  whatever this process's interpreter is doing; ``thread``: by a thread of
+  this process (it needs the interpreter's lock for each poll).  Opens with
+  an injected ``bus``, ``clock`` or ``sleep`` always poll in this process.
 
 The bus budget (:mod:`drivers.bus_budget`): from ``khz``, the rate, the
 number of sensors and the data read, the transport computes the bus clocks
@@ -104,7 +110,9 @@ RETRY_INTERVAL_S = 1.0
 LOSS_LOG_INTERVAL_S = 5.0
 QUEUE_LIMIT_BYTES = 4 << 20  # packets waiting for a reader (~36 s at 2 x 1600 Hz), then the oldest go
 FW_VERSION = 0x0100  # "firmware" 1.0: this host-side encoder
-_OPTIONS = ("addr", "odr", "khz", "mode", "data", "poll_ms", "budget", "accel_range", "gyro_range", "foc", "serial")
+_OPTIONS = ("addr", "odr", "khz", "mode", "data", "poll_ms", "budget", "accel_range", "gyro_range", "foc", "serial",
+            "reader")
+_READERS = ("process", "thread")
 _MODES = ("auto", "fifo", "burst")
 _DATA = {"accel,gyro": (True, True), "gyro,accel": (True, True), "accel": (True, False), "gyro": (False, True)}
 _MASK24 = 0xFFFFFF
@@ -130,6 +138,7 @@ class I2cOptions:
     gyro: bool
     poll_ms: float | None
     budget: str = "refuse"
+    reader: str = "process"
 
     def plan(self, url: str, odr: float | None = None) -> BusPlan:
         """The bus plan at ``odr`` (default: the URL's), or DeviceError naming
@@ -192,9 +201,25 @@ def parse_i2c_url(url: str) -> I2cOptions:
     serial = params.get("serial", f"I2C-{bus}")
     if len(serial.encode("ascii", "replace")) > 16:
         raise DeviceError(f"{url!r}: serial must be at most 16 ASCII characters")
+    reader = params.get("reader", "process").lower()
+    if reader not in _READERS:
+        raise DeviceError(f"{url!r}: reader must be process (default) or thread, got {reader!r}")
     accel, gyro = _DATA[data]
     return I2cOptions(bus, addrs, odr, ACCEL_G_TO_CODE[accel_g], GYRO_DPS_TO_CODE[gyro_dps], foc in ("1", "true"),
-                      serial, khz, mode, accel, gyro, poll_ms, budget)
+                      serial, khz, mode, accel, gyro, poll_ms, budget, reader)
+
+
+def open_i2c(url: str, **options: Any) -> Device:
+    """The ``i2c://`` transport of :func:`drivers.open_device`: a reader process
+    (:class:`drivers.i2c_process.I2cProcessDevice`) on the real clock unless the URL
+    says ``reader=thread``; :class:`I2cDevice` in this process otherwise, and
+    whenever a ``bus``, ``clock``, ``sleep`` or ``thread`` option is given."""
+    opts = parse_i2c_url(url)
+    if opts.reader == "process" and not set(options) - {"baudrate"}:
+        from .i2c_process import I2cProcessDevice
+
+        return I2cProcessDevice(url)
+    return I2cDevice(url, **options)
 
 
 def check_i2c_url(url: str) -> BusPlan:

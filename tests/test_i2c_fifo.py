@@ -309,7 +309,7 @@ def test_on_the_real_clock_a_reader_thread_drains_the_fifo_while_the_caller_is_b
     meanwhile (by the transport's thread), and every one is accounted for."""
     import time
 
-    dev = open_device("i2c://fake?odr=400")
+    dev = open_device("i2c://fake?odr=400&reader=thread")
     try:
         dec = P.Decoder()
         dec.feed(dev.read(0.5))
