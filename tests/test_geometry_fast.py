@@ -33,3 +33,17 @@ def test_one_pose_that_cannot_rest_raises_as_the_array_path():
     with pytest.raises(GeometryError, match="finite"):
         body_rotation(float("nan"), 0.0, *PROBES[0])
     assert geo._body_rotation_one(0.0, 0.0, probe, pipe) is None
+
+
+@pytest.mark.parametrize("probe,pipe", PROBES)
+def test_reading_is_reading_and_jacobians_reading_bit_for_bit(probe, pipe):
+    rng = np.random.default_rng(11)
+    for n in (1, 9, 400):
+        alpha = rng.uniform(-np.pi, np.pi, n)
+        omega = rng.uniform(0.0, 2 * np.pi, n)
+        f_want, _, ok_want = geo.reading_and_jacobian(alpha, omega, probe, pipe, 9.81)
+        f_got, ok_got = geo.reading(alpha, omega, probe, pipe, 9.81)
+        np.testing.assert_array_equal(f_got, f_want)
+        np.testing.assert_array_equal(ok_got, ok_want)
+    f_want, _, _ = geo.reading_and_jacobian(0.3, 1.1, probe, pipe)
+    np.testing.assert_array_equal(geo.reading(0.3, 1.1, probe, pipe)[0], f_want)

@@ -368,6 +368,45 @@ def _pitch(ca, sa, r, h, l, sqrt, where):
     return q, p, d_q, d_p, valid
 
 
+def _pitch_value(ca, sa, r, h, l, sqrt, where):
+    """``(q, p, valid)`` of :func:`_pitch` without the derivatives: the same operations
+    on the same values, so the same bits."""
+    c2 = ca * ca
+    s2 = sa * sa
+    zd2 = r * r - (h * h) * c2
+    k = (l * l) * s2 - (h * h) * c2
+    valid = zd2 > 0.0
+    z_d = sqrt(where(valid, zd2, r * r))
+    disc = zd2 - c2 * k
+    valid = valid & (disc > 0.0)
+    sq = sqrt(where(valid, disc, 1.0))
+    t = -k / (z_d + sq)
+    q = t / l
+    valid = valid & (abs(q) < 1.0)
+    q = where(valid, q, 0.0)
+    return q, sqrt(1.0 - q * q), valid
+
+
+def reading(alpha, omega, probe: Probe, pipe: Pipe, g: float = STANDARD_GRAVITY) -> tuple[np.ndarray, np.ndarray]:
+    """The body-frame reading of :func:`reading_and_jacobian` without its Jacobian:
+    ``(f_B (..., 3) m/s^2, valid (...))``, the same bits, at about half the cost (a
+    filter's sigma points need the readings only)."""
+    a = np.asarray(alpha, dtype=float)
+    w = np.asarray(omega, dtype=float)
+    shape = np.broadcast_shapes(a.shape, w.shape)
+    r, h, l, g0, gc = _kernel_constants(probe, pipe, g)
+    ca, sa = np.cos(a), np.sin(a)
+    q, p, valid = _pitch_value(ca, sa, r, h, l, np.sqrt, _where)
+    g1 = gc * np.sin(w)
+    g2 = gc * np.cos(w)
+    big_h = ca * g0 + sa * g1
+    f_b = np.empty(shape + (3,))
+    f_b[..., 0] = p * big_h + q * g2
+    f_b[..., 1] = -sa * g0 + ca * g1
+    f_b[..., 2] = p * g2 - q * big_h
+    return f_b, np.broadcast_to(valid, shape)
+
+
 def _kernel(ca, sa, cw, sw, r, h, l, g0, gc, sqrt, where):
     """Reading and exact Jacobian, component by component.
 

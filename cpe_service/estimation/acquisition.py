@@ -17,6 +17,7 @@ import numpy as np
 from ..contact.geometry import Pipe, Probe, body_rotation, reading_and_jacobian
 from ..errors import EstimationError
 from .model import bias_floor
+from .vec3 import norm
 
 
 def rotation_angle(r1: np.ndarray, r2: np.ndarray) -> float:
@@ -27,7 +28,7 @@ def rotation_angle(r1: np.ndarray, r2: np.ndarray) -> float:
 
 def _exp_so3(v: np.ndarray) -> np.ndarray:
     """Rotation matrix of the rotation vector v (rad), Rodrigues."""
-    th = float(np.linalg.norm(v))
+    th = norm(v)
     k = np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
     if th < 1e-9:
         return np.eye(3) + k
@@ -56,7 +57,7 @@ class OrientationCarrier:
         u, _, vt = np.linalg.svd(self.r_pb)  # re-orthonormalize
         self.r_pb = u @ vt
         self.elapsed_s += dt
-        self.turned_rad += float(np.linalg.norm(w)) * dt
+        self.turned_rad += norm(w) * dt
 
     def std_rad(self, bias_std_radps: float, noise_var_rad2ps: float, scale_error: float) -> float:
         """1-sigma (rad) of the carried orientation's angles: the start's, the

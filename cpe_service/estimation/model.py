@@ -82,9 +82,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..contact.geometry import STANDARD_GRAVITY, Pipe, Probe, body_rotation, reading_and_jacobian
+from ..contact.geometry import STANDARD_GRAVITY, Pipe, Probe, body_rotation, reading, reading_and_jacobian
 from ..errors import GeometryError
 from .ukf import TWO_PI, _wrap, chi2_quantile, wrap_pi
+from .vec3 import norm
 
 DIM_X = 16
 OMEGA, ALPHA = 0, 1
@@ -393,8 +394,8 @@ class PoseFilter:
             w = u - x[GYRO_BIAS]
             nv = self.rate_map.off_axis(float(x[ALPHA]))
             self.off_rate = float(nv @ w)  # signed, about the left-out axis
-            off = float(np.linalg.norm(w - g_mat @ (pinv @ w)))
-            rate = float(np.linalg.norm(w))
+            off = norm(w - g_mat @ (pinv @ w))
+            rate = norm(w)
             # rates' = G+ (u - b) ; theta' = theta + dt (rates + rates') / 2
             gu = pinv @ u
             bu[0:2] = 0.5 * dt * gu
@@ -448,7 +449,7 @@ class PoseFilter:
 
     def measure(self, angles: np.ndarray, sensors: tuple[int, ...]) -> np.ndarray:
         """Forward model (no offsets) at angle rows (N, 2) [omega, alpha]: (N, 3 len(sensors)) m/s^2."""
-        f_b, _, valid = reading_and_jacobian(angles[:, 1], angles[:, 0], self.probe, self.pipe, self.g)
+        f_b, valid = reading(angles[:, 1], angles[:, 0], self.probe, self.pipe, self.g)
         if not np.all(valid):
             raise GeometryError("a sigma point left the poses where the probe rests on three contacts")
         return np.concatenate([f_b @ self.mounts[s] for s in sensors], axis=-1)

@@ -34,6 +34,7 @@ import math
 import numpy as np
 
 from .update import UpdateInput
+from .vec3 import norm
 
 
 class NoiseModel:
@@ -70,7 +71,7 @@ class NoiseModel:
         """
         a = min(1.0, self.dt / 0.1)
         if u.usable:
-            m = float(np.mean([np.linalg.norm(u.readings[s]) for s in u.usable])) - self.g
+            m = float(np.mean([norm(u.readings[s]) for s in u.usable])) - self.g
             self.mag_ema += a * (m - self.mag_ema)
             if axis_b is not None and u.f_body is not None:
                 ax = float(u.f_body @ axis_b)
@@ -93,7 +94,7 @@ class NoiseModel:
     def acquisition_sigma(self, u: UpdateInput) -> float:
         """Per-axis 1-sigma (m/s^2) of one update's readings for the inverse:
         noise, vibration, ``|f| - g``, jitter."""
-        mag = max(abs(float(np.linalg.norm(u.readings[s])) - self.g) for s in u.usable)
+        mag = max(abs(norm(u.readings[s]) - self.g) for s in u.usable)
         vib = max(u.accel_var.values())
         return math.sqrt(float(self.p["accel_noise_mps2"]) ** 2 + vib + mag**2 + 2.0 * self.jitter)
 

@@ -43,6 +43,8 @@ from .noise import NoiseModel
 from .stillness import StillWindow
 from .ukf import wrap_pi
 from .update import UpdateInput
+from .vec3 import cross_norm as _cross_norm
+from .vec3 import norm as _norm
 
 log = logging.getLogger(__name__)
 
@@ -455,8 +457,7 @@ class Tracker:
         update: the body rate across the reading, ``|w x f| / |f| dt``."""
         if u.w_body is None or u.f_body is None:
             return 0.0
-        fn = float(np.linalg.norm(u.f_body))
-        return float(np.linalg.norm(np.cross(u.w_body, u.f_body))) / max(fn, 1e-9) * u.dt
+        return _cross_norm(u.w_body, u.f_body) / max(_norm(u.f_body), 1e-9) * u.dt
 
     def lift(self, t_s: float, reason: str) -> dict[str, Any]:
         """Off the pipe: the gyroscope carries the orientation from here; the ``lifted`` event."""
@@ -495,7 +496,7 @@ class Tracker:
             return
         w_body = None if u.gyro_common is None else u.gyro_common - f.x[4:7]
         self.last_w_body = w_body
-        rate = 0.0 if w_body is None else float(np.linalg.norm(w_body))
+        rate = 0.0 if w_body is None else _norm(w_body)
         if w_body is not None:
             # the body cannot turn about the axis the pipe model leaves out: what the gyros
             # read about it is their offset (scale errors at this rate allowed for)

@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .averaging import Bins
+from .vec3 import norm
 
 
 @dataclass(slots=True)
@@ -65,7 +66,7 @@ class UpdateInput:
     @property
     def rate(self) -> float:
         """|w_body| (rad/s); inf without a gyro."""
-        return math.inf if self.w_body is None else float(np.linalg.norm(self.w_body))
+        return math.inf if self.w_body is None else norm(self.w_body)
 
     @property
     def quasi_static(self) -> bool:
@@ -103,7 +104,7 @@ def gather(
     common = np.mean([w_raw[s] - deviation[s] for s in gyro_sensors], axis=0) if gyro_sensors else None
     w_body = None if common is None else common - bias
     f_body = np.mean([mounts[s] @ readings[s] for s in usable], axis=0) if usable else None
-    mag_err = abs(float(np.linalg.norm(f_body)) - g) if usable else math.inf
+    mag_err = abs(norm(f_body) - g) if usable else math.inf
     accel_var = {s: float(b.accel_var[k, s]) for s in usable}
     vib = max(accel_var.values(), default=math.inf)
     temps = {s: float(b.temp_c[k, s]) for s in sensor_ids if b.n_total[k, s] > 0}
