@@ -646,6 +646,8 @@ class Daemon:
             "flags": pose.get("flags", []) if now - self._last_pose_at <= 1.0 else (["no_recent_pose"] if pose else []),
             "estimator": _plain(est_stats) if isinstance(est_stats, dict) or is_dataclass(est_stats) else None,
             "view": self._view_geometry(),
+            # why there is no pose on the pipe now (readings at rest that fit no pose), None when placed
+            "refusal": (est_stats.get("refusal") or None) if isinstance(est_stats, dict) else None,
         }
 
     def _view_geometry(self) -> dict[str, Any]:
