@@ -261,6 +261,8 @@ def _check_i2c(url: str) -> None:
         check_url(url)
     except DeviceError as exc:
         raise ConfigurationError(f"device.url: {exc}") from exc
+
+
 #: Keys that earlier versions knew and this one no longer uses: accepted, ignored, logged.
 RETIRED_KEYS: dict[str, str] = {
     "estimator.accel_bias_corr_s": "the accelerometer offsets are states of the filter now (docs/estimation.md)",

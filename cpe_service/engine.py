@@ -30,6 +30,7 @@ import bisect
 import logging
 import math
 from dataclasses import dataclass, field
+from operator import attrgetter
 from typing import Any
 
 from .config import Config
@@ -44,6 +45,7 @@ LAG_MARGIN_S = 0.5
 #: Device time (s) of the slices ``feed`` (not deferred) runs the coverage map on, as the daemon does.
 SLICE_S = 0.1
 DEG = math.pi / 180.0
+_T_US = attrgetter("t_us")
 
 
 @dataclass
@@ -93,6 +95,7 @@ class Engine:
             else:
                 self.coverage = CoverageMap(config)
         self.bytes_in = 0
+        self._held: list[Any] = []  # decoded records not given to the estimator yet (see feed)
         # Poses, events and placements queued for the coverage map (deferred feeds, the lag).
         self._cov_poses: list[dict[str, Any]] = []
         self._cov_events: list[dict[str, Any]] = []
@@ -122,7 +125,20 @@ class Engine:
         """
         self.bytes_in += len(data)
         records = self.decoder.feed(data)
-        if defer_coverage or self.coverage is None or self.full or not records:
+        if not records:
+            return Output()
+        # Records are held until one of them is late enough to finish the next filter
+        # update (the averager's due time; 1 us early, against rounding): feeding the
+        # estimator earlier would only append them, at a fixed cost per feed that a live
+        # device's small reads pay thousands of times a second.  What the estimator
+        # produces, and when, is unchanged; the pose leaves with the packet completing it.
+        held = self._held
+        held.extend(records)
+        if max(map(_T_US, records)) < self.estimator.averager.due_us - 1.0:
+            return Output()
+        self._held = []
+        records = held
+        if defer_coverage or self.coverage is None or self.full:
             poses, events = self.estimator.feed(records)
             return self._finish(poses, events, defer_coverage)
         out = Output()
@@ -137,8 +153,10 @@ class Engine:
     def flush(self) -> Output:
         """End of stream: emit the last updates and paint everything queued (smoothed as far
         as the data goes; ``smooth="full"``: the whole session)."""
-        poses, events = self.estimator.flush()
-        out = self._finish(poses, events, True)
+        held, self._held = self._held, []
+        poses, events = self.estimator.feed(held) if held else ([], [])
+        more_poses, more_events = self.estimator.flush()
+        out = self._finish(poses + more_poses, events + more_events, True)
         cov = self.update_coverage(flush=True)
         out.events = out.events + cov.events
         out.coverage_changed = cov.coverage_changed

@@ -195,6 +195,8 @@ def test_config_writer_round_trips_numpy_values_and_refuses_non_finite(tmp_path)
     path = tmp_path / "c.toml"
     write_config({"pipe": {"od_mm": np.float64(219.1)}, "probe": {"id": "w"}}, path)
     assert load_config(path)["pipe"]["od_mm"] == 219.1
+
+
 def test_the_status_says_why_a_unit_is_refused():
     """An uncalibrated unit: the status record carries the refusal with the numbers and the fix."""
     import sim

@@ -66,6 +66,7 @@ def run(args: argparse.Namespace) -> int:
     from ..config import load_config
     from ..engine import Engine
     from ..errors import ConfigurationError, DeviceError
+    from ..numerics import limit_threads
     from ..records import PoseWriter, pose_format
 
     try:
@@ -97,6 +98,7 @@ def run(args: argparse.Namespace) -> int:
         if nde is not None:
             nde.close()
         raise ConfigurationError("--smooth needs the coverage layer (cpe_service.coverage), which is not installed")
+    limit_threads()  # one thread per BLAS pool: the filters' small matrices gain nothing from more
     show = sys.stderr.isatty() and not args.no_progress
     started = time.monotonic()
     last_draw = 0.0

@@ -32,6 +32,7 @@ shape; vectors gain a trailing axis of 3 and rotations two trailing axes of
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import NamedTuple
 
@@ -233,10 +234,49 @@ def contacts(alpha, omega, probe: Probe, pipe: Pipe) -> Contacts:
 
 def body_rotation(alpha, omega, probe: Probe, pipe: Pipe) -> np.ndarray:
     """R_PB, shape (..., 3, 3): columns are the body axes x, y, z in P."""
+    if np.ndim(alpha) == 0 and np.ndim(omega) == 0:
+        r = _body_rotation_one(float(alpha), float(omega), probe, pipe)
+        if r is not None:
+            return r
     a, w = _as_angles(alpha, omega)
     top = _top(a, probe, pipe)
     r0 = np.stack([top.x, top.y, top.z], -1)
     return rot_x(w) @ r0
+
+
+def _body_rotation_one(alpha: float, omega: float, probe: Probe, pipe: Pipe) -> np.ndarray | None:
+    """:func:`body_rotation` of one pose (rad) without the array machinery (the filters
+    ask for one pose per update): the same operations in the same order on floats, so
+    the same bits (tests/test_geometry_fast.py).  None where the pose is not finite or
+    the probe cannot rest on three contacts: the array path raises with the reason."""
+    if not (math.isfinite(alpha) and math.isfinite(omega)):
+        return None
+    r = pipe.radius_m
+    h = 0.5 * probe.track_m
+    l = probe.length_m
+    ca, sa = float(np.cos(alpha)), float(np.sin(alpha))  # numpy's cos/sin, as the array path
+    zd2 = r * r - (h * ca) ** 2
+    if not zd2 > 0:
+        return None
+    z_d = math.sqrt(zd2)
+    k = (l * sa) ** 2 - (h * ca) ** 2
+    disc = z_d * z_d - (ca * ca) * k
+    if not disc >= 0:
+        return None
+    t = -k / (z_d + math.sqrt(disc))
+    q = t / l
+    if not abs(q) <= 1.0:
+        return None
+    p = math.sqrt(max(1.0 - q * q, 0.0))
+    x0, x1, x2 = p * ca, p * sa, q
+    y0, y1 = -sa, ca
+    # z = x X y with y2 = 0, as np.cross computes it
+    z0 = x1 * 0.0 - x2 * y1
+    z1 = x2 * y0 - x0 * 0.0
+    z2 = x0 * y1 - x1 * y0
+    r0 = np.array([[x0, y0, z0], [x1, y1, z1], [x2, 0.0, z2]])
+    cw, sw = float(np.cos(omega)), float(np.sin(omega))
+    return np.array([[1.0, 0.0, 0.0], [0.0, cw, -sw], [0.0, sw, cw]]) @ r0
 
 
 def specific_force_body(alpha, omega, probe: Probe, pipe: Pipe, g: float = STANDARD_GRAVITY) -> np.ndarray:
@@ -326,6 +366,45 @@ def _pitch(ca, sa, r, h, l, sqrt, where):
     d_q = where(valid, d_t / l, 0.0)
     d_p = -q * d_q / p
     return q, p, d_q, d_p, valid
+
+
+def _pitch_value(ca, sa, r, h, l, sqrt, where):
+    """``(q, p, valid)`` of :func:`_pitch` without the derivatives: the same operations
+    on the same values, so the same bits."""
+    c2 = ca * ca
+    s2 = sa * sa
+    zd2 = r * r - (h * h) * c2
+    k = (l * l) * s2 - (h * h) * c2
+    valid = zd2 > 0.0
+    z_d = sqrt(where(valid, zd2, r * r))
+    disc = zd2 - c2 * k
+    valid = valid & (disc > 0.0)
+    sq = sqrt(where(valid, disc, 1.0))
+    t = -k / (z_d + sq)
+    q = t / l
+    valid = valid & (abs(q) < 1.0)
+    q = where(valid, q, 0.0)
+    return q, sqrt(1.0 - q * q), valid
+
+
+def reading(alpha, omega, probe: Probe, pipe: Pipe, g: float = STANDARD_GRAVITY) -> tuple[np.ndarray, np.ndarray]:
+    """The body-frame reading of :func:`reading_and_jacobian` without its Jacobian:
+    ``(f_B (..., 3) m/s^2, valid (...))``, the same bits, at about half the cost (a
+    filter's sigma points need the readings only)."""
+    a = np.asarray(alpha, dtype=float)
+    w = np.asarray(omega, dtype=float)
+    shape = np.broadcast_shapes(a.shape, w.shape)
+    r, h, l, g0, gc = _kernel_constants(probe, pipe, g)
+    ca, sa = np.cos(a), np.sin(a)
+    q, p, valid = _pitch_value(ca, sa, r, h, l, np.sqrt, _where)
+    g1 = gc * np.sin(w)
+    g2 = gc * np.cos(w)
+    big_h = ca * g0 + sa * g1
+    f_b = np.empty(shape + (3,))
+    f_b[..., 0] = p * big_h + q * g2
+    f_b[..., 1] = -sa * g0 + ca * g1
+    f_b[..., 2] = p * g2 - q * big_h
+    return f_b, np.broadcast_to(valid, shape)
 
 
 def _kernel(ca, sa, cw, sw, r, h, l, g0, gc, sqrt, where):

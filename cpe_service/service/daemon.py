@@ -4,19 +4,24 @@ One loop on one thread owns the engine; nothing it calls waits for the outside
 world (a device that does not open, a disk that does not sync, a router that is
 not there):
 
-1. read what the device has (at most ``READ_TIMEOUT_S`` of waiting; the device is
-   opened and reopened on a thread of its own, :mod:`drivers.reconnect`), queue it
-   for the raw recording (written and fsync'd by a :class:`~.writer.BackgroundWriter`
-   thread), send it on ``raw`` when enabled;
-2. feed the engine -- not on every read: feeds lock onto the filter's update period
-   (:meth:`Daemon._schedule_feed`), since each costs a fixed amount and a fast device
-   delivers a few packets per read; publish every pose and event at once; send the
-   coverage record when it changed (at most 2 Hz);
+1. read what the device has, as soon as it has it (a blocking read of at most
+   ``READ_TIMEOUT_S``, which returns with the first bytes; the device is opened and
+   reopened on a thread of its own, :mod:`drivers.reconnect`), queue it for the raw
+   recording (written and fsync'd by a :class:`~.writer.BackgroundWriter` thread),
+   send it on ``raw`` when enabled;
+2. feed the engine with every read: it decodes the bytes and holds the records until
+   one finishes a filter update (:meth:`cpe_service.engine.Engine.feed`), so a pose is
+   published with the packet that completes it, and a read that completes nothing
+   costs little more than its decoding; publish every pose and event at once; paint
+   the coverage map in batches after publishing and send its record when it changed
+   (at most 2 Hz);
 3. run the control commands that zenoh's threads queued (reset coverage, new track,
    set pipe OD, still capture, heading hint, grid snapshots); a command that waited
    longer than ``COMMAND_TIMEOUT_S`` was cancelled and answered "not applied", so it
    never runs late;
-4. every second: ``status``, the systemd watchdog fed.
+4. right after a pose has left (the next is a filter period away) or while no bytes
+   come: the coverage record when due, and every second ``status`` and the systemd
+   watchdog; so nothing periodic runs between a packet and the pose it completes.
 
 The zenoh session is opened by a thread of its own (:class:`_SessionOpener`), retried
 with backoff up to ``zenoh.retry_max_s`` while it cannot open (in client mode no
@@ -45,6 +50,7 @@ import logging
 import os
 import queue
 import socket
+import sys
 import threading
 import time
 import uuid
@@ -64,12 +70,12 @@ from .sdnotify import Notifier
 
 _log = logging.getLogger("cpe.daemon")
 
-READ_TIMEOUT_S = 0.02  # the longest the loop waits for bytes: bounds command and stop latency
+READ_TIMEOUT_S = 0.02  # the longest the loop waits for bytes (a read returns with the first): bounds command and stop latency
 STATUS_PERIOD_S = 1.0
 COMMAND_TIMEOUT_S = 3.0
-FEED_RETRY_S = 0.0015  # a feed without a pose is retried this much later (see Daemon._schedule_feed)
-FEED_LEAD_S = 0.0005  # after a pose, the next feed is due this much before a filter period has passed
 RESTART_AFTER_S = 0.3  # bytes without poses after a seq backstep: the device restarted
+CHORES_LATE_S = 0.05  # the periodic work waits for a pose to have left at most this long (see _loop)
+SWITCH_INTERVAL_S = 0.001  # the interpreter's thread switch interval while the daemon runs (see run)
 COVERAGE_BATCH_S = 0.1  # the coverage map is painted in batches of this much device time, after publishing
 RECORD_CLOSE_S = 0.4  # the longest shutdown waits for the recording's last write and fsync
 OPEN_RETRY_INITIAL_S = 0.25  # first wait before opening the zenoh session again (doubling to zenoh.retry_max_s)
@@ -257,8 +263,6 @@ class Daemon:
         self._started = time.monotonic()
         self._was_connected = False
         self._last_pose_at = 0.0
-        self._next_feed = 0.0
-        self._period_s = 1.0 / float(config["estimator"]["rate_hz"])
         self._backsteps = 0
         self._backstep_at: float | None = None
         self._seq_offset = 0
@@ -451,17 +455,6 @@ class Daemon:
         self.counters["events"] += 1
 
     # ------------------------------------------------------------------ the loop
-
-    def _schedule_feed(self, produced: bool, now: float) -> None:
-        """When to feed the engine next.  A pose comes once per filter period (1/rate_hz),
-        when the packet that completes its update arrives.  After a feed that gave a pose
-        the next is due a little less than a period later; a feed that gave none is
-        retried ``FEED_RETRY_S`` later.  The feed times lock onto the updates: the added
-        latency converges to within ``FEED_RETRY_S`` and most feeds produce a pose."""
-        if produced:
-            self._next_feed = now + self._period_s - FEED_LEAD_S
-        else:
-            self._next_feed = now + FEED_RETRY_S
 
     def _handle_bytes(self, data: bytes, now: float) -> bool:
         """Record, publish raw, process; True when poses came out."""
@@ -751,10 +744,13 @@ class Daemon:
         from drivers.capture import CaptureWriter
 
         from ..engine import Engine
+        from ..numerics import limit_threads
         from .writer import BackgroundWriter
         from .zenoh_config import build_zenoh_config, exposure_warnings
 
         self._engine = Engine(self.config)
+        pools = limit_threads()  # after the engine's imports loaded numpy's and scipy's BLAS
+        _log.debug(logfmt("numerics", pools=pools))
         build_zenoh_config(self.config, "service")  # a refused configuration is exit 2, before anything runs
         for text in exposure_warnings(self.config):
             _log.warning(logfmt("security", warning=text))
@@ -766,6 +762,11 @@ class Daemon:
                 raise ConfigurationError(f"device.record: {exc}") from exc
             self._record = BackgroundWriter(capture, name=str(rec_path))
         self._publisher = _Offline()
+        # Other Python threads (the live view's asyncio loop, the .nde and recording writers, an
+        # i2c:// transport's FIFO reader) hand the interpreter back within this, not the default
+        # 5 ms: the loop's pose, and a FIFO read, wait for the GIL at most this long.
+        switch_interval = sys.getswitchinterval()
+        sys.setswitchinterval(min(switch_interval, SWITCH_INTERVAL_S))
         try:
             if self.config["nde"]["path"]:
                 # the daemon wires the parts: the live .nde writer (report layer) is loaded only when asked for
@@ -785,6 +786,7 @@ class Daemon:
             self.state = "stopped"
             self.notifier.stopping()
             self._shutdown()
+            sys.setswitchinterval(switch_interval)
         if self._opener_thread.error is not None:
             raise self._opener_thread.error
         return 0
@@ -793,22 +795,15 @@ class Daemon:
         wd = self.notifier.watchdog_interval_s
         next_status = 0.0
         next_wd = 0.0
+        next_chores = 0.0
         eof_logged = False
         while not self._stop.is_set():
-            now = time.monotonic()
             self._adopt_publisher()
             self._drain_commands()
             data = self._device.read(READ_TIMEOUT_S)  # never raises: the reader reconnects
+            produced = False
             if data:
-                # Each engine feed has a fixed cost and a fast device delivers a few packets per
-                # read, so bytes are held until the next feed is due (see _schedule_feed).
-                wait = self._next_feed - time.monotonic()
-                if wait > 0:
-                    self._stop.wait(wait)
-                    data += self._device.read(0)
-                now = time.monotonic()
-                produced = self._handle_bytes(data, now)
-                self._schedule_feed(produced, now)
+                produced = self._handle_bytes(data, time.monotonic())
             elif self._device.eof:
                 if not eof_logged:
                     _log.warning(logfmt("capture_finished", url=self.url, bytes=self.counters["bytes"]))
@@ -817,6 +812,12 @@ class Daemon:
                 self.state = "finished"
                 self._stop.wait(READ_TIMEOUT_S)
             now = time.monotonic()
+            # The periodic work (the coverage record, status, watchdog) runs right after a
+            # pose has left, when the next one is a filter period away, or while no bytes
+            # come: never between a packet and the pose it completes (at most CHORES_LATE_S late).
+            if not (produced or not data or now >= next_chores):
+                continue
+            next_chores = now + CHORES_LATE_S
             if now - self._last_pose_at > COVERAGE_IDLE_S and self._engine.coverage_pending:
                 self._update_coverage(flush=True)  # the device went quiet: the lag would hold the last poses back
             self._publish_coverage()
