@@ -85,7 +85,7 @@ import numpy as np
 from ..contact.geometry import STANDARD_GRAVITY, Pipe, Probe, body_rotation, reading, reading_and_jacobian
 from ..errors import GeometryError
 from .ukf import TWO_PI, _wrap, chi2_quantile, wrap_pi
-from .vec3 import norm
+from .vec3 import norm, sym3_max_eig
 
 DIM_X = 16
 OMEGA, ALPHA = 0, 1
@@ -379,9 +379,9 @@ class PoseFilter:
         return self.x[GYRO_BIAS]
 
     def gyro_bias_var(self) -> float:
-        """The gyro offset's variance along its least known axis, bounded above by the
-        trace of its covariance (rad^2/s^2; the trace: no eigen-solve per update)."""
-        return float(np.trace(self.P[GYRO_BIAS, GYRO_BIAS]))
+        """The gyro offset's variance along its least known axis: the largest eigenvalue of
+        its covariance (rad^2/s^2; in closed form, no eigen-solve per update)."""
+        return sym3_max_eig(self.P[GYRO_BIAS, GYRO_BIAS])
 
     # ------------------------------------------------------------------ process
 
