@@ -424,20 +424,7 @@ def run_engine(capture: bytes, config, chunk_bytes: int = 1 << 16) -> tuple[list
 
     Returns (poses, events).  ``config`` is a Config or a TOML tree (dict).
     """
-    from cpe_service.config import Config, config_from_dict
-    from cpe_service.engine import Engine
-
-    cfg = config if isinstance(config, Config) else config_from_dict(config)
-    engine = Engine(cfg, coverage=True)
-    poses: list[dict] = []
-    events: list[dict] = []
-    for i in range(0, len(capture), chunk_bytes):
-        out = engine.feed(capture[i : i + chunk_bytes])
-        poses.extend(out.poses)
-        events.extend(out.events)
-    out = engine.flush()
-    poses.extend(out.poses)
-    events.extend(out.events)
+    poses, events, _ = _feed_engine(capture, config, chunk_bytes, "lag")
     return poses, events
 
 
@@ -445,11 +432,15 @@ def run_engine_smoothed(capture: bytes, config, chunk_bytes: int = 1 << 16) -> t
     """As :func:`run_engine` with ``cpe process --smooth``'s engine (``smooth="full"``): the
     poses as published, the events, and the smoothed session (back-filled placements included).
     The published poses are the same as :func:`run_engine`'s (the smoother only records)."""
+    return _feed_engine(capture, config, chunk_bytes, "full")
+
+
+def _feed_engine(capture: bytes, config, chunk_bytes: int, smooth: str) -> tuple[list[dict], list[dict], list[dict]]:
     from cpe_service.config import Config, config_from_dict
     from cpe_service.engine import Engine
 
     cfg = config if isinstance(config, Config) else config_from_dict(config)
-    engine = Engine(cfg, coverage=True, smooth="full")
+    engine = Engine(cfg, coverage=True, smooth=smooth)
     poses: list[dict] = []
     events: list[dict] = []
     for i in range(0, len(capture), chunk_bytes):
