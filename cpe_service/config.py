@@ -113,9 +113,9 @@ DEFAULTS: dict[str, dict[str, Any]] = {
 
 SENSOR_DEFAULTS: dict[str, dict[str, Any]] = {
     "s0": {"mount": "identity", "enabled": True, "accel_bias_mps2": [0.0, 0.0, 0.0], "accel_matrix": None,
-           "calibration_temp_c": None},
+           "calibration_temp_c": None, "mount_std_deg": 0.0},
     "s1": {"mount": "galperin-45-45", "enabled": True, "accel_bias_mps2": [0.0, 0.0, 0.0], "accel_matrix": None,
-           "calibration_temp_c": None},
+           "calibration_temp_c": None, "mount_std_deg": 0.0},
 }
 
 
@@ -128,6 +128,8 @@ class SensorConfig:
     accel_matrix: np.ndarray  # corrected = accel_matrix @ (raw - bias)
     mount_spec: Any = None
     calibration_temp_c: float | None = None  # die temperature at the calibration (degC), None: not recorded
+    # 1-sigma per axis (deg) of the sensor frame's misalignment against the mount (0: the mount is exact)
+    mount_std_deg: float = 0.0
 
 
 @dataclass
@@ -432,7 +434,13 @@ def _validate(tree: dict[str, Any]) -> tuple[dict[str, Any], dict[str, SensorCon
             cal_t = _num(f"{key}.calibration_temp_c", cal_t)
             if not -60.0 <= cal_t <= 150.0:
                 raise ConfigurationError(f"{key}.calibration_temp_c must be a die temperature in degC, got {cal_t:g}")
-        sensors[name] = SensorConfig(name, mount, enabled, bias, mat, s["mount"], cal_t)
+        mount_std = _num(f"{key}.mount_std_deg", s["mount_std_deg"])
+        if not 0.0 <= mount_std <= 10.0:
+            raise ConfigurationError(
+                f"{key}.mount_std_deg must be the 1-sigma misalignment of the sensor against its mount in degrees "
+                f"(0 to 10), got {mount_std:g}"
+            )
+        sensors[name] = SensorConfig(name, mount, enabled, bias, mat, s["mount"], cal_t, mount_std)
     if not any(s.enabled for s in sensors.values()):
         raise ConfigurationError("at least one of sensors.s0.enabled, sensors.s1.enabled must be true")
     return data, sensors, extra

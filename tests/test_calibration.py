@@ -223,3 +223,26 @@ def test_merge_keeps_config_and_validates(capture):
     config = config_from_dict(tree)
     assert config["pipe"]["od_mm"] == 323.9
     assert np.allclose(config.sensors["s0"].accel_matrix, result.sensors["s0"].matrix)
+
+
+def test_the_mount_tolerance_is_written_for_the_filter(capture):
+    """Off the pipe nothing shows how the sensors sit in the probe body: the calibration says so
+    (``mount_std_deg``: the tolerance, and S1 the tolerance with its pairing residual)."""
+    series, _ = capture
+    result = cal.calibrate(series, g=G)
+    tree = cal.calibration_tree(result, mount_tolerance_deg=0.8)
+    s0, s1 = tree["sensors"]["s0"]["mount_std_deg"], tree["sensors"]["s1"]["mount_std_deg"]
+    assert s0 == pytest.approx(0.8)
+    rms = float(np.sqrt(np.mean(result.mount_residual_deg**2)))
+    assert s1 == pytest.approx(np.hypot(0.8, rms), abs=1e-4) and s1 >= s0
+    config = config_from_dict(tree)
+    assert config.sensors["s0"].mount_std_deg == pytest.approx(0.8)
+    assert cal.calibration_tree(result)["sensors"]["s0"]["mount_std_deg"] == cal.MOUNT_TOLERANCE_DEG
+
+
+@pytest.mark.parametrize("bad", [-0.1, 11.0, "1 deg"])
+def test_a_bad_mount_std_is_refused(bad):
+    from cpe_service.errors import ConfigurationError
+
+    with pytest.raises(ConfigurationError, match="mount_std_deg"):
+        config_from_dict({"sensors": {"s1": {"mount_std_deg": bad}}})

@@ -270,3 +270,50 @@ def test_the_estimator_keeps_priors_posteriors_and_segments_for_a_smoother():
         np.testing.assert_allclose(pp, f @ p @ f.T + q, rtol=1e-9, atol=1e-15)
         np.testing.assert_allclose(c, p @ f.T, rtol=1e-12, atol=1e-18)
     assert Estimator(config_from_dict(config_tree())).history is None
+
+
+def _misaligned_pose_errors(mount_std_rad: float, n_poses: int = 6) -> list[float]:
+    """Squared Mahalanobis distances of the pose after 3 s at rest, for sensors each sitting
+    ~1.2 deg off their configured mounts (seeded), with the filter told ``mount_std_rad``."""
+    from scipy.spatial.transform import Rotation
+
+    from cpe_service.contact.geometry import reading
+
+    rng = np.random.default_rng(21)
+    noise = ModelNoise(**{**NOISE.__dict__, "mount_std": (mount_std_rad, mount_std_rad)})
+    out = []
+    for _ in range(n_poses):
+        true = {s: m @ Rotation.from_rotvec(rng.normal(0.0, 1.0 * DEG, 3)).as_matrix() for s, m in MOUNTS.items()}
+        omega, alpha = rng.uniform(0.3, 2 * math.pi - 0.3), rng.uniform(-0.6, 0.6)
+        f_b, _ = reading(alpha, omega, PROBE, PIPE)
+        z = np.concatenate([f_b @ true[s] for s in (0, 1)])
+        f = PoseFilter(PROBE, PIPE, MOUNTS, noise)
+        f.initialize_pose(omega, alpha, np.diag([(1.0 * DEG) ** 2] * 2))
+        r = np.full(6, 0.01**2)
+        for _ in range(300):
+            f.predict(0.01, np.zeros(3))
+            f.update(z + rng.normal(0.0, 0.01, 6), (0, 1), r, force=True)
+        e = np.array([(f.x[0] - omega + math.pi) % (2 * math.pi) - math.pi, f.x[1] - alpha])
+        out.append(float(e @ np.linalg.solve(f.P[:2, :2], e)))
+    return out
+
+
+def test_a_misaligned_mount_stays_within_sigma_when_its_tolerance_is_modelled():
+    # the misalignment reads as offsets that turn with the sensor: modelled, the pose's
+    # sigma covers it; taken as exact, the filter claims a pose several sigma off
+    modelled = _misaligned_pose_errors(1.0 * DEG)
+    exact = _misaligned_pose_errors(0.0)
+    assert max(modelled) < 11.8, modelled  # chi-square(2) at 3 sigma (99.73 %)
+    assert max(exact) > 11.8, exact
+
+
+def test_the_mount_tolerance_enters_the_offsets_prior_per_sensor():
+    noise = ModelNoise(**{**NOISE.__dict__, "mount_std": (0.0, 1.0 * DEG)})
+    f = PoseFilter(PROBE, PIPE, MOUNTS, noise)
+    g = f.g
+    d = np.diag(f.P)[7:13]
+    np.testing.assert_allclose(d[:3], 0.03**2)
+    np.testing.assert_allclose(d[3:], 0.03**2 + (1.0 * DEG * g) ** 2)
+    f.initialize_pose(1.0, 0.2, np.diag([1e-4, 1e-4]))
+    f.predict(0.01, np.zeros(3), turn_rad=0.5)  # turning decorrelates towards the same stationary variance
+    np.testing.assert_allclose(np.diag(f.P)[7:13], d, rtol=1e-9)

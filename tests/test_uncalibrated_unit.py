@@ -23,9 +23,6 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "benchmarks"))
 
 import _common as bc  # noqa: E402
 
-WIP = "issue 11: estimator work in progress"
-
-
 @pytest.fixture(scope="module")
 def unit():
     return sim.simulate("uncalibrated", seed=0, duration_s=12.0)
@@ -50,7 +47,6 @@ def test_cpe_process_says_why_and_what_to_do(unit, tmp_path, capsys):
     assert "|f|" in err or "m/s^2" in err or "m/s²" in err, err  # the numbers: how far |f| is from g
 
 
-@pytest.mark.xfail(strict=True, reason=WIP)
 def test_after_cpe_calibrate_the_unit_meets_the_goals(unit):
     cal = sim.simulate("calibration", seed=0, offsets_mg=(40.0, 130.0))
     fit = calmod.calibration_tree(calmod.calibrate(calmod.read_imu(cal.capture)))

@@ -37,6 +37,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--min-still-s", type=float, default=1.0, metavar="S", help="shortest still segment used (default 1.0 s)"
     )
+    parser.add_argument(
+        "--mount-tolerance-deg", type=float, default=None, metavar="DEG",
+        help="how far (1-sigma per axis) the sensors may sit from their mounts in the probe body, which a capture "
+        "off the pipe cannot measure; written as sensors.sN.mount_std_deg for the filter to carry "
+        "(default 1.0 deg: a board in a housing; 0 if the mounts were measured on a jig)",
+    )
 
 
 def _vec(v) -> str:
@@ -54,6 +60,9 @@ def run(args: argparse.Namespace) -> int:
     config = load_config(Path(args.config).resolve() if args.config else None, args.overrides)
     if args.min_still_s <= 0:
         raise ConfigurationError(f"--min-still-s must be > 0, got {args.min_still_s:g}")
+    tol = calmod.MOUNT_TOLERANCE_DEG if args.mount_tolerance_deg is None else float(args.mount_tolerance_deg)
+    if not 0.0 <= tol <= 10.0:
+        raise ConfigurationError(f"--mount-tolerance-deg must be between 0 and 10 deg, got {tol:g}")
     path = Path(args.capture)
     try:
         data = path.read_bytes()
@@ -97,15 +106,21 @@ def run(args: argparse.Namespace) -> int:
             f"pairing residual max {np.max(cal.mount_residual_deg):.3f} deg",
             file=out,
         )
+    print(
+        "\nmount_std_deg (how the sensors sit in the probe body, not measured off the pipe): "
+        + ", ".join(f"{name} {calmod.mount_std_deg(cal, name, tol):.3f}" for name in cal.sensors)
+        + f" deg (--mount-tolerance-deg {tol:g})",
+        file=out,
+    )
 
     header = (
         f"CPE accelerometer calibration from {path.name}, {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC\n"
         "corrected = accel_matrix @ (raw - accel_bias_mps2); sensors.s1.mount is R_BS1 = R_BS0 R_S0S1"
     )
     if args.config:
-        tree = calmod.merge_calibration(config.to_dict(), cal)
+        tree = calmod.merge_calibration(config.to_dict(), cal, tol)
     else:
-        tree = calmod.calibration_tree(cal)
+        tree = calmod.calibration_tree(cal, tol)
         header += "\nmerge these sections into your configuration (or run with --config FILE for a complete one)"
     config_from_dict(tree)  # what we write must load
     try:

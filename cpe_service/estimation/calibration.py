@@ -24,11 +24,22 @@ The results map onto the configuration keys ``sensors.sN.accel_bias_mps2``,
 ``sensors.sN.accel_matrix`` (``corrected = accel_matrix @ (raw - bias)``) and
 ``sensors.s1.mount`` (R_BS, 3x3): :func:`calibration_tree`.
 
+What such a capture cannot show is how the sensors sit in the probe body: off
+the pipe, gravity gives S1 against S0 but nothing against the contacts, and the
+antisymmetric part of an accelerometer's cross-axis error is a rotation that no
+``|f| = g`` fit sees (it is why ``M`` is symmetric).  So the calibration also
+writes ``sensors.sN.mount_std_deg``, the 1-sigma misalignment per axis of each
+sensor's frame against its mount that the filter must carry
+(:class:`~cpe_service.estimation.model.ModelNoise`): the mechanical tolerance
+of the mount (``mount_tolerance_deg``, not measured) for S0, and for S1 that
+combined with the pairing residual of its fitted mount.
+
 Units: m/s^2, rad/s, seconds.  Sensor names are ``"s0"``, ``"s1"``.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -44,6 +55,9 @@ MIN_ORIENTATIONS_FULL = 9
 DISTINCT_ANGLE_DEG = 15.0
 #: Largest condition number of the column-normalized fit Jacobian accepted as "well spread".
 MAX_CONDITION = 200.0
+#: How far (deg, 1-sigma per axis) a sensor may sit from its mount in the probe body: a board
+#: soldered and screwed into a housing; a still capture off the pipe cannot measure it.
+MOUNT_TOLERANCE_DEG = 1.0
 
 
 @dataclass
@@ -498,13 +512,27 @@ def calibrate(
     return cal
 
 
-def calibration_tree(cal: Calibration) -> dict[str, Any]:
-    """The configuration sections for ``cal``: ``{"sensors": {"s0": {...}, "s1": {...}}}``."""
+def mount_std_deg(cal: Calibration, name: str, mount_tolerance_deg: float = MOUNT_TOLERANCE_DEG) -> float:
+    """1-sigma per axis (deg) of sensor ``name``'s misalignment against its mount after ``cal``:
+    the mount's tolerance in the probe body (``mount_tolerance_deg``, which no capture off the
+    pipe measures), and for S1 with a fitted mount also the RMS pairing residual of that fit
+    (S1 is then known against S0, which carries the tolerance)."""
+    tol = float(mount_tolerance_deg)
+    if name == "s1" and cal.mount_residual_deg is not None and len(cal.mount_residual_deg):
+        return math.hypot(tol, float(np.sqrt(np.mean(cal.mount_residual_deg**2))))
+    return tol
+
+
+def calibration_tree(cal: Calibration, mount_tolerance_deg: float = MOUNT_TOLERANCE_DEG) -> dict[str, Any]:
+    """The configuration sections for ``cal``: ``{"sensors": {"s0": {...}, "s1": {...}}}``;
+    ``mount_tolerance_deg``: see :func:`mount_std_deg`."""
     sensors: dict[str, Any] = {}
     for name, fit in cal.sensors.items():
         sensors[name] = {
             "accel_bias_mps2": [float(x) for x in fit.bias_mps2],
             "accel_matrix": [[float(x) for x in row] for row in fit.matrix],
+            # what the calibration could not measure: how the sensor sits in the probe body
+            "mount_std_deg": round(mount_std_deg(cal, name, mount_tolerance_deg), 4),
         }
         if name in cal.temp_c:
             # the offsets drift with temperature: the estimator widens their sigma by the change since
@@ -514,12 +542,14 @@ def calibration_tree(cal: Calibration) -> dict[str, Any]:
     return {"sensors": sensors}
 
 
-def merge_calibration(tree: dict[str, Any], cal: Calibration) -> dict[str, Any]:
+def merge_calibration(
+    tree: dict[str, Any], cal: Calibration, mount_tolerance_deg: float = MOUNT_TOLERANCE_DEG
+) -> dict[str, Any]:
     """A copy of the configuration ``tree`` with the calibration's keys set."""
     import copy
 
     out = copy.deepcopy(tree)
     sensors = out.setdefault("sensors", {})
-    for name, keys in calibration_tree(cal)["sensors"].items():
+    for name, keys in calibration_tree(cal, mount_tolerance_deg)["sensors"].items():
         sensors.setdefault(name, {}).update(keys)
     return out

@@ -123,6 +123,7 @@ class Estimator:
         self.tracker = Tracker(
             p, self.sensor_ids, Probe(config.track_m, config.length_m), Pipe(config.od_m, config.incline_rad),
             self.mounts, self.g, config.heading_hint_rad, config.imu_lever_m, self.noise, self.incline, self.stats,
+            mount_std_rad={i: config.sensors[SENSOR_NAMES[i]].mount_std_deg * DEG for i in range(2)},
         )
         # temperature: the calibration's (None: not recorded), the last update's
         self.cal_temp_c = {i: config.sensors[SENSOR_NAMES[i]].calibration_temp_c for i in self.sensor_ids}
@@ -465,7 +466,7 @@ class Estimator:
         sensors = tuple(sorted(readings))
         # the offsets' floor at the captured pose (the filter's own state is not touched)
         floor = bias_floor(
-            omega, alpha, tr.probe, tr.pipe, [self.mounts[s] for s in sensors], float(self.p["accel_bias_std_mps2"]), self.g
+            omega, alpha, tr.probe, tr.pipe, [self.mounts[s] for s in sensors], tr.acq_bias_std, self.g
         )
         cov = cov + floor
         pose = self.reporter.make(t_s, omega, alpha, cov, "ok", [], on_pipe=True, radius_m=tr.pipe.radius_m, count=False)

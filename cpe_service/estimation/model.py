@@ -28,10 +28,13 @@ common offset is removed before, :mod:`.stillness`):
 * The accelerometer offsets are first-order Gauss-Markov: ``o' = phi o``,
   ``phi = exp(-dt / tau - turn / TURN_RAD)``.  What a sensor reads as its
   offset is its zero-g offset plus what its residual scale and cross-axis
-  errors make of gravity (``accel_scale_error``), which changes as gravity
+  errors make of gravity (``accel_scale_error``) and what the misalignment
+  ``delta_s`` of its true frame against the configured mount makes of it
+  (``mount_std``: ``R_delta^T f_S - f_S ~ f_S x delta_s``, at most ``|delta_s| g``
+  per axis, none along gravity), which change as gravity
   turns in the sensor's frame: so the offsets decorrelate with the angle
   ``turn`` (rad) by which gravity turned in the sensor frame over the update,
-  besides time.  Their stationary variance is ``sigma_o(T)^2 + (e g)^2``;
+  besides time.  Their stationary variance is ``sigma_o(T)^2 + (e g)^2 + (sigma_m,s g)^2``;
   what the temperature has changed since the calibration widens
   ``sigma_o(T)`` and each update's temperature change makes them wander
   faster (``accel_tco``).
@@ -168,6 +171,10 @@ class ModelNoise:
             calibration (fraction): an error that reads as an offset which changes with the
             sensor's orientation.
         angular_accel: angular acceleration driving the pose rates without a gyro (rad/s^2).
+        mount_std: per sensor index (0, 1), 1-sigma per axis of the misalignment of the
+            sensor's true frame against its configured mount (rad): no accelerometer
+            calibration off the pipe sees how the sensors sit in the probe body, and it reads
+            as an offset of up to ``mount_std g`` that turns with the sensor.
     """
 
     gyro_noise: float
@@ -180,6 +187,14 @@ class ModelNoise:
     accel_tco: float
     accel_scale_error: float = 0.0
     angular_accel: float = 0.5
+    mount_std: tuple[float, float] = (0.0, 0.0)
+
+    def orientation_var(self, g: float) -> np.ndarray:
+        """Per entry of the offsets' slice (6,), ((m/s^2)^2): the part of each offset's
+        stationary variance that the orientation errors make of gravity ``g`` (m/s^2),
+        ``(e g)^2 + (sigma_m,s g)^2``."""
+        scale = (self.accel_scale_error * g) ** 2
+        return np.repeat([scale + (float(m) * g) ** 2 for m in self.mount_std], 3)
 
 
 @dataclass
@@ -320,7 +335,9 @@ class PoseFilter:
         self.x = np.zeros(DIM_X)
         self.P = np.zeros((DIM_X, DIM_X))
         self.P[GYRO_BIAS, GYRO_BIAS] = _EYE3 * gyro_bias_std**2
-        self.P[7:13, 7:13] = _EYE6 * (self.offset_var + (noise.accel_scale_error * self.g) ** 2)
+        # what the scale, cross-axis and mount errors make of gravity, per offset entry ((m/s^2)^2)
+        self.orient_var = noise.orientation_var(self.g)
+        self.P[7:13, 7:13] = np.diag(self.offset_var + self.orient_var)
         self.accel_var = 0.0  # stationary variance of the unexplained acceleration now ((m/s^2)^2)
         self._h_lin: dict[tuple[int, ...], np.ndarray] = {}
         self._xi, self.Wm, self.Wc = angle_points(sigma)
@@ -446,8 +463,8 @@ class PoseFilter:
         # accelerometer offsets: Gauss-Markov in time and in the angle gravity turned, o' = phi o
         phi = math.exp(-dt / n.offset_tau_s - turn_rad / TURN_RAD)
         f[7:13, 7:13] = _EYE6 * phi
-        stationary = self.offset_var + (n.accel_scale_error * self.g) ** 2
-        q[7:13, 7:13] = _EYE6 * ((1.0 - phi * phi) * stationary + (n.accel_tco * dtemp_k) ** 2)
+        stationary = self.offset_var + self.orient_var
+        q[7:13, 7:13] = np.diag((1.0 - phi * phi) * stationary + (n.accel_tco * dtemp_k) ** 2)
         # unexplained acceleration: Gauss-Markov, a' = phi_a a
         if accel_var is not None:
             self.accel_var = float(accel_var)

@@ -144,6 +144,8 @@ class Tracker:
         noise: the measurement noise model.
         incline: the online incline check (fed on the pipe).
         stats: the estimator's counters (updated here).
+        mount_std_rad: per sensor index, 1-sigma per axis of the sensor's misalignment against
+            its mount (rad; missing: 0, the mount is exact): part of the offsets' prior.
     """
 
     def __init__(
@@ -159,6 +161,7 @@ class Tracker:
         noise: NoiseModel,
         incline: InclineEstimator,
         stats: dict[str, Any],
+        mount_std_rad: dict[int, float] | None = None,
     ) -> None:
         self.p = params
         self.dt = 1.0 / float(params["rate_hz"])
@@ -202,7 +205,11 @@ class Tracker:
             offset_tau_s=p["accel_bias_tau_s"],
             accel_tco=p["accel_tco_mg_per_k"] * 1e-3 * g,
             accel_scale_error=p["accel_scale_error"],
+            mount_std=tuple(float((mount_std_rad or {}).get(i, 0.0)) for i in (0, 1)),
         )
+        # what the acquisition takes as unknown of each offset (m/s^2, 1-sigma per axis): the
+        # residual offset and what the least known mount's misalignment makes of gravity
+        self.acq_bias_std = math.hypot(float(p["accel_bias_std_mps2"]), max(self.model_noise.mount_std) * self.g)
         self.filter: PoseFilter | None = None
         #: What the smoother needs (:mod:`.smoother`), recorded at each prediction; None: nothing recorded.
         self.history: FilterHistory | None = None
@@ -230,7 +237,7 @@ class Tracker:
             self.filter.x[4:] = old.x[4:]
             self.filter.P[4:, 4:] = old.P[4:, 4:]
         self.acquirer = Acquirer(
-            probe, pipe, self.mounts, self.g, self.heading_hint, bias_std=float(self.p["accel_bias_std_mps2"]),
+            probe, pipe, self.mounts, self.g, self.heading_hint, bias_std=self.acq_bias_std,
             hint_std_rad=float(self.p["heading_hint_std_deg"]) * DEG,
         )
 
