@@ -229,10 +229,11 @@ def test_an_axial_push_raises_the_acceleration_though_f_stays_g():
 from cpe_service.estimation.integrity import IntegrityMonitor, OrientationCheck  # noqa: E402
 
 
-def _run_monitor(mon, n, nis=None, off=None, sigma=0.1 * DEG, tilt=0.0, turn=None, omega=0.0):
+def _run_monitor(mon, n, nis=None, off=None, sigma=0.1 * DEG, tilt=0.0, turn=None, omega=0.0, w_body=None):
     v = None
-    for _ in range(n):
-        v = mon.step(nis, off, sigma, 0.0, tilt, turn, omega)
+    for i in range(n):
+        tr = turn(i) if callable(turn) else turn
+        v = mon.step(nis, off, sigma, 0.0, tilt, tr, omega, 0.0, w_body)
     return v
 
 
@@ -279,17 +280,47 @@ def test_a_held_tilt_widens_sigma_beyond_the_filters_own():
 
 
 def test_a_rock_about_a_contact_line_is_told_from_a_turn_about_the_pipe_axis():
-    a_pred = np.array([0.0, 0.3, 0.0])  # the turning acceleration the pipe model predicts
-    felt = IntegrityMonitor(100.0, G)
-    v = _run_monitor(felt, 60, turn=(a_pred, np.zeros(3), 5 * DEG))  # the filter found none unexplained
-    assert v.causes == []
+    rng = np.random.default_rng(1)
+    f0 = np.array([0.0, 0.0, G])  # gravity, constant in the (here still) gyro-carried frame
+
+    def a_pred(i):  # the turning acceleration the pipe model predicts, swinging over 0.5 s
+        return np.array([0.0, 0.3 * math.sin(2.0 * math.pi * i / 50.0), 0.0])
+
+    def felt(i):  # the accelerometers feel it: a turn about the pipe axis
+        return a_pred(i), f0 + a_pred(i) + rng.normal(0.0, 0.02, 3), 5 * DEG
+
+    def not_felt(i):  # they do not: about a contact line, whatever the filter's states made of it
+        return a_pred(i), f0 + rng.normal(0.0, 0.02, 3), 5 * DEG
+
+    mon = IntegrityMonitor(100.0, G)
+    v = _run_monitor(mon, 60, turn=felt, w_body=np.zeros(3))
+    assert v.causes == [] and mon.felt == pytest.approx(1.0, abs=0.15)
     rock = IntegrityMonitor(100.0, G)
-    v = _run_monitor(rock, 60, turn=(a_pred, -0.9 * a_pred, 5 * DEG), omega=0.1)  # cancelled: not felt
+    v = _run_monitor(rock, 60, turn=not_felt, omega=0.1, w_body=np.zeros(3))
     assert v.causes == ["off_model"] and rock.rock > 1.0 * DEG and v.cov_add > 0
+    assert rock.felt == pytest.approx(0.0, abs=0.15)
     # rocked back to where it began: cleared
-    v = _run_monitor(rock, 60, turn=(a_pred, np.zeros(3), 0.0), omega=0.1 - 2.5 * DEG + 0.2 * DEG)
-    v = _run_monitor(rock, 60, turn=(a_pred, np.zeros(3), 0.0), omega=rock._rock_ref if rock._rock_ref else 0.0)
+    still = (np.zeros(3), f0, 0.0)
+    v = _run_monitor(rock, 60, turn=still, omega=0.1 - 2.5 * DEG + 0.2 * DEG)
+    v = _run_monitor(rock, 60, turn=still, omega=rock._rock_ref if rock._rock_ref else 0.0)
     assert rock.rock == 0.0
+
+
+def test_the_rock_test_reads_the_frame_the_gyroscope_carries():
+    """Gravity turning in the body with the measured rate is no acceleration: a probe turning
+    about the pipe axis feels its predicted turning acceleration on top of it."""
+    from cpe_service.estimation.acquisition import _exp_so3
+
+    w = np.array([0.3, 0.0, 0.0])  # rad/s about body x
+    g_frame = np.array([0.0, 0.0, G])
+    mon = IntegrityMonitor(100.0, G)
+    r = np.eye(3)
+    for i in range(60):
+        r = r @ _exp_so3(w * 0.01)
+        a = np.array([0.0, 0.3 * math.sin(2.0 * math.pi * i / 50.0), 0.0])
+        f_body = r.T @ g_frame + a
+        v = mon.step(None, None, 0.1 * DEG, 0.0, 0.0, (a, f_body, 5 * DEG), 0.0, 0.0, w)
+    assert v.causes == [] and mon.felt == pytest.approx(1.0, abs=0.05)
 
 
 def test_the_gyro_carried_orientation_meets_the_filters_again():

@@ -91,14 +91,10 @@ WIP = "issue 11: estimator work in progress"
 #: (scenario, goal) pairs today's estimator misses.
 XFAIL: set[tuple[str, str]] = {
     # integrity today (share of claimed poses within 3 sigma, on these captures)
-    ("rocking", "integrity"),  # 62.4 %: the rocks are published as ok poses
     ("bare-imu", "integrity"),  # 0 % (489 poses claimed on a pipe that is not there)
     # the modelled estimator (issue 11): omega at 12:00 during the +-60 deg sweeps, 0.31-0.33 deg against 0.26 + 0.05
     # (the accelerometer offsets decorrelate as gravity turns in the sensor frame: scale errors)
     ("clock-sweep", "omega"),
-    # the modelled estimator: the 1.5 deg lean onto two contacts while sliding sideways is mostly a roll about
-    # a line nearly along the pipe axis, a turn the pipe model allows; 94.0 % on this 24 s capture
-    ("slide", "integrity"),
 }
 
 

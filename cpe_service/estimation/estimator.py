@@ -382,7 +382,7 @@ class Estimator:
             tilt = self.orientation.step(w, self.dt, r_f, pose_std)
             verdict = self.integrity.step(
                 tr.last_nis, None if off is None else off[0], 0.0 if off is None else off[1], self.noise.mag_ema, tilt,
-                tr.last_turn, float(x[0]), pose_std,
+                tr.last_turn, float(x[0]), pose_std, w,
             )
         else:
             self.integrity.reset()

@@ -33,15 +33,19 @@ short sliding window (``WINDOW_S``) of updates on the pipe the monitor checks
   it turned about the pipe's axis (a wheel line runs nearly along the axis),
   so neither the gyroscope nor the tilt tells; but turning about the pipe
   axis swings the sensors on a lever of the pipe's radius, about a contact
-  line on one of a few centimetres.  The tracker subtracts the turning
-  acceleration the pipe model predicts; where the filter's unexplained
-  acceleration cancels most of it over the window
-  (``sum a_hat . a_pred < -ROCK_SHARE sum |a_pred|^2``, with some turning
-  acceleration and half a degree turned to judge), the rotation is not about
-  the pipe's axis: the
-  clock angle it turned meanwhile (``rock``, kept and forgotten like the
-  tilt; each update's turn counted by the share of its turning acceleration
-  that was not felt) widens the covariance too;
+  line on one of a few centimetres.  In a frame the gyroscope alone carries
+  (gravity constant there) the monitor regresses what the specific force
+  varies over the window on what the turning acceleration the pipe model
+  predicts varies (:meth:`IntegrityMonitor._rock_step`): the share felt
+  ``k`` is 1 about the pipe axis, near 0 about a contact line, whichever of
+  the filter's states (the pose or the acceleration) absorbed the missing
+  acceleration.  Where ``k < 1 - ROCK_SHARE`` and ``k`` lies ``Z_SIGMA``
+  standard errors below 1 (with some turning acceleration and half a degree
+  turned to judge), the rotation is not about the pipe's axis: the clock
+  angle it turned meanwhile, times the share not felt (``rock``, forgotten
+  over ``ROCK_TAU_S``, at most ``ROCK_MAX_DEG``, cleared when rocked back)
+  is what the clock angle may be off, and its square is added to the
+  covariance;
 * ``accelerating``: ``|f| - g`` beyond 0.1 g over the window: the
   accelerometers do not measure gravity (the noise model already trusts them
   less).
@@ -132,8 +136,11 @@ class IntegrityMonitor:
         self._s = [0.0, 0, 0, 0.0, 0.0]
         self.tilt = 0.0  # rad
         self.rock = 0.0  # rad, the clock angle turned about a contact line, not undone
-        self._turn: deque = deque()  # (|a_pred|^2, a_hat . a_pred, omega_dot dt, unfelt share of it)
-        self._ts = [0.0, 0.0, 0.0, 0.0]
+        self._turn: deque = deque()  # per update: P, F, |P|^2, P.F, |F|^2, omega_dot dt, frame error (:meth:`_rock_step`)
+        self._ts = np.zeros(11)
+        self._frame = np.eye(3)  # the gyro-carried frame of the turning-acceleration test
+        self._frame_n = 0
+        self.felt = math.nan  # the window's share of the predicted turning acceleration felt
         self._rocking = False
         self._rock_ref: float | None = None
         self._hold = 0
@@ -156,6 +163,7 @@ class IntegrityMonitor:
         turn: tuple[np.ndarray, np.ndarray, float] | None = None,
         omega: float | None = None,
         pose_std: float = 0.0,
+        w_body: np.ndarray | None = None,
     ) -> Verdict:
         """One update on the pipe.
 
@@ -165,11 +173,13 @@ class IntegrityMonitor:
             off_sigma: what noise, scale errors and the offset's uncertainty explain of it (rad/s).
             mag_err: ``|f| - g`` smoothed (m/s^2).
             tilt_rad: the angle between the gyro-carried orientation and the filter's pose (rad).
-            turn: (turning acceleration predicted, unexplained acceleration found (m/s^2, body
-                frame), omega_dot (rad/s)) of the accelerometer update, None without one.
+            turn: (turning acceleration predicted, specific force read (m/s^2, body frame),
+                omega_dot (rad/s)) of the accelerometer update, None without one.
             omega: the filter's clock angle now (rad).
             pose_std: the filter's own uncertainty of the orientation, sqrt(P_ww + P_aa) (rad):
                 a tilt within three of it is the filter's error, not the model's.
+            w_body: the body rate the gyroscopes measure, offset removed (rad/s, body frame),
+                None without a gyro: it carries the frame of the turning-acceleration test.
         """
         s = self._s
         if nis is not None:
@@ -178,7 +188,7 @@ class IntegrityMonitor:
             if len(self._nis) > self.n_max:
                 self._add_nis(self._nis.popleft(), -1)
         self.tilt = max(0.0, float(tilt_rad) - 3.0 * float(pose_std))
-        rocking = self._rock_step(turn, omega)
+        rocking = self._rock_step(turn, w_body, omega, off_sigma if off_rate is not None else 0.0)
         if off_rate is not None:
             e = ((off_rate / max(off_sigma, 1e-12)) ** 2, off_rate**2)
             self._off.append(e)
@@ -216,7 +226,9 @@ class IntegrityMonitor:
         if tilt > self.TILT_DEG * DEG or rocking or abs(self.rock) > self.TILT_DEG * DEG:
             if "off_model" not in causes:
                 causes.append("off_model")
-            cov_add = (self.TILT_GAIN * tilt) ** 2 + (self.TILT_GAIN * self.rock) ** 2
+            # a held tilt moves the pipe-model pose by a few times the tilt; a rock is itself the
+            # clock angle turned about a contact line, which the filter counted about the pipe axis
+            cov_add = (self.TILT_GAIN * tilt) ** 2 + self.rock**2
         if abs(mag_err) > self.ACCEL_G * self.g:
             causes.append("accelerating")
         if causes and state == "ok":
@@ -232,36 +244,83 @@ class IntegrityMonitor:
         self.verdict = Verdict(state, causes, scale, cov_add, math.degrees(self.tilt), ratio, math.degrees(off_rms))
         return self.verdict
 
-    def _rock_step(self, turn: tuple[np.ndarray, np.ndarray, float] | None, omega: float | None) -> bool:
-        """The window's turning-acceleration test; True while the probe rocks.  ``rock`` is
-        the clock angle turned while rocking (the whole window at its onset), at most
-        ``ROCK_MAX_DEG``, forgotten over ``ROCK_TAU_S``, and cleared when the clock angle is back where the rocking
-        began (rocked back onto the three contacts)."""
+    def _rock_step(
+        self,
+        turn: tuple[np.ndarray, np.ndarray, float] | None,
+        w_body: np.ndarray | None,
+        omega: float | None,
+        rate_sigma: float,
+    ) -> bool:
+        """The window's turning-acceleration test; True while the probe rocks.
+
+        In a frame carried by the gyroscope alone, ``C' = C exp([w dt]x)`` (nearly
+        inertial over the window), gravity is constant, so what the accelerometers feel
+        beyond their window mean is the acceleration of the sensors.  Turning about the
+        pipe axis it is the turning acceleration the pipe model predicts; rocked about a
+        contact line, nearly none.  With ``F = C f_B`` the specific force and ``P = C a_pred``
+        the predicted turning acceleration, the share felt is the regression
+
+            k = sum (P - P_mean) . (F - F_mean) / sum |P - P_mean|^2
+
+        (1 about the pipe axis, 0 about a contact line).  Neither the filter's pose nor its
+        acceleration state enters: whichever of them absorbs the missing acceleration, the
+        test sees the readings.  Its standard error has two parts: the fit's residual ``s``,
+        ``se_n = s / sqrt(sum |P - P_mean|^2)``, and the carried frame's own error: it turns
+        wrongly by what the gyro's noise, scale error and offset leave (``rate_sigma``, rad/s,
+        summed over the window: ``d``), so gravity moves in it along a ramp of ``g d``,
+        of RMS ``g d / sqrt(12)`` about its mean, which biases ``k`` by at most
+        ``se_f = g d / (sqrt(12) rms(P - P_mean))``.  The window is judged with some turning
+        acceleration and half a degree turned; it rocks when ``k < 1 - ROCK_SHARE`` and
+        ``1 - k > Z_SIGMA sqrt(se_n^2 + se_f^2)``.
+
+        ``rock`` is the clock angle turned while rocking times the share not felt (the
+        whole window at its onset), at most ``ROCK_MAX_DEG``, forgotten over
+        ``ROCK_TAU_S``, and cleared when the clock angle is back where the rocking began
+        (rocked back onto the three contacts) and no rock is judged under way."""
         self.rock *= math.exp(-self.dt / self.ROCK_TAU_S)
+        if w_body is not None:
+            self._frame = self._frame @ _exp_so3(np.asarray(w_body, dtype=float) * self.dt)
+            self._frame_n += 1
+            if self._frame_n % 50 == 0:  # re-orthonormalize now and then
+                u, _, vt = np.linalg.svd(self._frame)
+                self._frame = u @ vt
         if turn is None:
             return self._rocking
-        a_pred, a_hat, wd = turn
-        pp, ap = float(a_pred @ a_pred), float(a_hat @ a_pred)
-        # the share of this update's turn whose turning acceleration was not felt
-        unfelt = min(1.0, max(0.0, -ap / pp)) if pp > 1e-12 else 0.0
-        e = (pp, ap, wd * self.dt, unfelt * wd * self.dt)
-        ts = self._ts
+        a_pred, f_body, wd = turn
+        c = self._frame
+        pv = c @ np.asarray(a_pred, dtype=float)
+        fv = c @ np.asarray(f_body, dtype=float)
+        # per update: P (3), F (3), |P|^2, P.F, |F|^2, the clock angle turned, the frame's error
+        e = np.concatenate([pv, fv, [pv @ pv, pv @ fv, fv @ fv, wd * self.dt, rate_sigma * self.dt]])
         self._turn.append(e)
-        for i in range(4):
-            ts[i] += e[i]
+        ts = self._ts
+        ts += e
         if len(self._turn) > self.n_max:
-            old = self._turn.popleft()
-            for i in range(4):
-                ts[i] -= old[i]
-        judged = ts[0] > len(self._turn) * self.ROCK_ACCEL**2 and len(self._turn) >= self.n_max // 2
-        # (a rock turns the probe by degrees; a tremor's turns cancel over the window)
-        rocking = judged and ts[1] < -self.ROCK_SHARE * ts[0] and abs(ts[2]) > self.ROCK_TURN_DEG * DEG
+            ts -= self._turn.popleft()
+        n = len(self._turn)
+        sp, sf = ts[0:3], ts[3:6]
+        vp = ts[6] - float(sp @ sp) / n  # sum |P - P_mean|^2
+        cpf = ts[7] - float(sp @ sf) / n
+        vf = ts[8] - float(sf @ sf) / n
+        turned = ts[9]
+        judged = n >= self.n_max // 2 and vp > n * self.ROCK_ACCEL**2 and abs(turned) > self.ROCK_TURN_DEG * DEG
+        rocking = False
+        self.felt = math.nan
+        if judged:
+            k = cpf / vp
+            resid = max(vf - k * cpf, 0.0) / max(3 * n - 4, 1)
+            se_n2 = resid / vp
+            se_f2 = (self.g * ts[10]) ** 2 / (12.0 * vp / n)
+            self.felt = k
+            # (a rock turns the probe by degrees; a tremor's turns cancel over the window)
+            rocking = k < 1.0 - self.ROCK_SHARE and 1.0 - k > self.Z_SIGMA * math.sqrt(se_n2 + se_f2)
+        unfelt = min(1.0, max(0.0, 1.0 - self.felt)) if rocking else 0.0
         if rocking and not self._rocking:
-            self.rock += ts[3]  # the window's unfelt clock-angle turn, now known to be a rock
+            self.rock += unfelt * turned  # the window's unfelt clock-angle turn, now known to be a rock
             if self._rock_ref is None and omega is not None:
-                self._rock_ref = omega - ts[2]
+                self._rock_ref = omega - turned
         elif rocking:
-            self.rock += e[3]
+            self.rock += unfelt * e[9]
         if self._rock_ref is not None and omega is not None and not rocking:
             if abs(math.remainder(omega - self._rock_ref, 2.0 * math.pi)) < self.TILT_DEG * DEG:
                 self._rock_ref = None  # rocked back

@@ -186,7 +186,7 @@ class Tracker:
         self.gated_s = 0.0
         self.off_angle = 0.0
         self.last_w_body: np.ndarray | None = None  # the last update's body rate, offset removed (rad/s)
-        # the last update's (turning acceleration predicted, unexplained acceleration found, omega_dot)
+        # the last update's (turning acceleration predicted, specific force read (body frame), omega_dot)
         self.last_turn: tuple[np.ndarray, np.ndarray, float] | None = None
         self._windows: list[StillWindow] = []
         self.last_off: tuple[float, float] | None = None  # the last update's off-model rate and its sigma (rad/s)
@@ -638,8 +638,8 @@ class Tracker:
             self._reacquire(Trigger.FILTER_ERROR)
             return
         self.last_nis = (res.nis, res.dof, res.accepted)
-        # the turning acceleration predicted and the unexplained acceleration the filter found
-        self.last_turn = (a_b, f.x[ACCEL].copy(), float(f.x[2]))
+        # the turning acceleration predicted, the specific force read and the clock angle's rate
+        self.last_turn = (a_b, np.array(u.f_body, dtype=float), float(f.x[2]))
         if res.accepted:
             self.stats["accepted"] += 1
             self.gated_s = 0.0
