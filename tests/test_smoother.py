@@ -15,7 +15,7 @@ from filterpy.kalman import KalmanFilter, MerweScaledSigmaPoints, UnscentedKalma
 from cpe_service.contact.geometry import Pipe, Probe
 from cpe_service.contact.mounts import PRESETS
 from cpe_service.estimation.model import DIM_X, OFFSETS, ModelNoise, PoseFilter
-from cpe_service.estimation.smoother import FilterHistory, Smoothed, rts, smoothed_poses
+from cpe_service.estimation.smoother import LIFT_ONSET_S, FilterHistory, Smoothed, rts, smoothed_poses
 from cpe_service.records import make_pose
 
 DEG = math.pi / 180.0
@@ -251,3 +251,62 @@ def test_smoothed_poses_keep_what_the_reporter_added():
     assert new["alpha_std_deg"] == pytest.approx(0.5, abs=1e-4)
     assert new["flags"] == ["x", "smoothed"] and new["seq"] == 7 and new["axial_mm"] == 100.0
     assert new["arc_mm"] == pytest.approx(253.5 * 0.6, abs=1e-3)
+
+
+def test_a_lifted_segment_ends_at_its_posterior_before_the_lift():
+    # a lift shows after it began: the segment's tail goes back to the posterior LIFT_ONSET_S
+    # before it, and the smoothed rows are those of the segment recorded up to that posterior
+    full, _, _ = _run_segment(60, 1.0, 0.3)
+    seg = full._segments[0]
+    cut, short = FilterHistory(None, 100.0), FilterHistory(None, 100.0)
+    for h in (cut, short):
+        h.start()
+    first = full.raw[0]
+    cut.tail(0.0, first[1], first[2])
+    short.tail(0.0, first[1], first[2])
+    for k, link in enumerate(full.raw):
+        cut.link(*link)
+        nxt = full.raw[k + 1] if k + 1 < len(full.raw) else None
+        post = (nxt[1], nxt[2]) if nxt is not None else seg.tail[1:]
+        cut.tail(0.01 * (k + 1), *post)
+        if k < 40:
+            short.link(*link)
+            short.tail(0.01 * (k + 1), *post)
+    cut.end(before_s=0.6 - LIFT_ONSET_S + 1e-9)
+    a, b = cut.smooth(), short.smooth()
+    assert len(a) == len(b) == 41
+    assert a.t_s[-1] == pytest.approx(0.6 - LIFT_ONSET_S)
+    np.testing.assert_allclose(a.x, b.x, atol=1e-14)
+    np.testing.assert_allclose(a.p, b.p, atol=1e-14)
+    # a cut further back than the posteriors kept leaves the segment as it is
+    keep = FilterHistory(None, 100.0)
+    keep.start()
+    keep.tail(0.0, first[1], first[2])
+    keep.link(*first)
+    keep.tail(0.01, full.raw[1][1], full.raw[1][2])
+    keep.end(before_s=-1.0)
+    assert keep.t_tail == pytest.approx(0.01)
+
+
+def test_the_smoother_is_not_worse_than_the_filter_across_lifts():
+    # turnaround: held still, lifted, turned in the air and put back, twice; the hand's lift
+    # begins before the contact opens (issue 12: never worse in RMSE, p99 or max of omega)
+    import sim
+    from cpe_service.config import config_from_dict
+    from cpe_service.engine import Engine
+
+    from .test_accuracy import errors
+
+    res = sim.simulate("turnaround", seed=0)
+    eng = Engine(config_from_dict(res.config), coverage=True, smooth="full")
+    poses = []
+    for i in range(0, len(res.capture), 1 << 16):
+        poses += eng.feed(res.capture[i : i + (1 << 16)]).poses
+    poses += eng.flush().poses
+    stats = []
+    for ps in (poses, eng.session_poses):
+        e = errors(ps, res.truth)
+        w = np.abs(e["e_w"][e["m"] & ~e["lost"]])
+        stats.append((math.sqrt(float(np.mean(w * w))), float(np.percentile(w, 99)), float(w.max())))
+    (f_rmse, f_p99, f_max), (s_rmse, s_p99, s_max) = stats
+    assert s_rmse <= f_rmse and s_p99 <= f_p99 and s_max <= f_max, stats

@@ -21,6 +21,17 @@ a data gap, a new pipe): nothing links it to the segment before.  The last
 posterior of a segment is its *tail* (:meth:`FilterHistory.tail`, recorded
 after every update).
 
+A lift ends a segment at the posterior *before* it began (:meth:`FilterHistory.end`
+with ``before_s``): the contact switch opens, and the off-model rotation
+crosses its threshold, only after the hand has begun to accelerate and tilt
+the probe, and the filter's last updates take that motion, which the pipe
+model cannot make, partly into the slowly varying states (the gyro and
+accelerometer offsets).  The filter's poses are hurt only over that short
+stretch; a backward pass from such a tail would carry the error across the
+whole segment (the offsets link every update of it).  So the tail is the
+posterior :data:`LIFT_ONSET_S` before the lift, and the poses after it keep the
+filter's estimate.
+
 Backwards over a segment, with ``(-)`` the wrapped difference of the angles:
 
     G_k   = C_{k+1} (P_{k+1}^-)^-1
@@ -39,6 +50,7 @@ last ``keep_s`` seconds (the fixed-lag smoother of the live map).
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -48,6 +60,10 @@ TWO_PI = 2.0 * math.pi
 ANGLES = (0, 1)
 #: Links gathered in lists before they are stacked into one block of arrays (full history).
 BLOCK = 1024
+#: How long (s) before a lift shows the motion that makes it begins (see the module docstring):
+#: a lifted segment's tail is its posterior this long before the lift.  Measured on the
+#: simulator's lifts (turnaround, inclined, tremor, slide): 0.1 to 0.3 s give the same results.
+LIFT_ONSET_S = 0.2
 
 
 def gain(p: np.ndarray, p_prior: np.ndarray, cross: np.ndarray, consider: tuple[int, ...] = ()) -> tuple[np.ndarray, np.ndarray]:
@@ -227,7 +243,7 @@ class _Segment:
     against it): 2 n^2 / 2 + n^2 + 2 n + 5 numbers, about 3.4 kB at n = 16.
     """
 
-    def __init__(self, maxlen: int | None, consider: tuple[int, ...]) -> None:
+    def __init__(self, maxlen: int | None, consider: tuple[int, ...], recent: int) -> None:
         self.consider = consider
         self.maxlen = maxlen
         # links: (t_post, x_post, x_prior, G, M upper triangle, P_post[:2, :2]); a ring (maxlen)
@@ -239,6 +255,8 @@ class _Segment:
         self.count = 0  # links recorded (the ring lets the oldest go)
         self.tail: tuple[float, np.ndarray, np.ndarray] | None = None
         self.tail_count = 0  # links recorded when the tail was
+        # the last posteriors (t, x, P, links recorded then): where a lifted segment may end
+        self.recent: deque[tuple[float, np.ndarray, np.ndarray, int]] = deque(maxlen=recent)
         self._tri: tuple[np.ndarray, np.ndarray] | None = None
 
     def add(self, t_post: float, x, p, x_prior, p_prior, cross) -> None:
@@ -263,6 +281,22 @@ class _Segment:
     def _stack(links) -> tuple[np.ndarray, ...]:
         cols = list(zip(*links))
         return (np.array(cols[0], dtype=float),) + tuple(np.stack(c) for c in cols[1:])
+
+    def set_tail(self, t_s: float, x, p) -> None:
+        """The posterior after the update at ``t_s`` (s): the segment's last, for now."""
+        self.tail = (t_s, x, p)
+        self.tail_count = self.count
+        self.recent.append((t_s, x, p, self.count))
+
+    def cut(self, before_s: float) -> None:
+        """End the segment at its last posterior at or before ``before_s`` (s): the links
+        after it dangle (:meth:`parts` leaves them out).  Kept as it is when none of the
+        recent posteriors is that old (the segment is shorter)."""
+        for t_s, x, p, count in reversed(self.recent):
+            if t_s <= before_s:
+                self.tail = (t_s, x, p)
+                self.tail_count = count
+                return
 
     def t_last(self) -> float:
         return self.tail[0] if self.tail is not None else -math.inf
@@ -332,6 +366,7 @@ class FilterHistory:
     def __init__(self, keep_s: float | None, rate_hz: float) -> None:
         self.keep_s = None if keep_s is None else float(keep_s)
         self._maxlen = None if keep_s is None else max(2, int(math.ceil(float(keep_s) * float(rate_hz))) + 2)
+        self._recent = int(math.ceil(LIFT_ONSET_S * float(rate_hz))) + 2  # posteriors a lift may go back
         self._segments: list[_Segment] = []
         self._open: _Segment | None = None
         self.links = 0
@@ -340,11 +375,14 @@ class FilterHistory:
 
     def start(self, consider: tuple[int, ...] = ()) -> None:
         """The filter was (re)initialised: a new segment (``consider``: its consider states)."""
-        self._open = _Segment(self._maxlen, tuple(consider))
+        self._open = _Segment(self._maxlen, tuple(consider), self._recent)
         self._segments.append(self._open)
 
-    def end(self) -> None:
-        """The filter stopped (a lift, a divergence): the open segment is finished."""
+    def end(self, before_s: float | None = None) -> None:
+        """The filter stopped (a lift, a divergence): the open segment is finished; with
+        ``before_s`` (s, a lift: ``t - LIFT_ONSET_S``) at its last posterior at or before it."""
+        if self._open is not None and before_s is not None:
+            self._open.cut(float(before_s))
         self._open = None
 
     def link(self, t_post: float, x_post, p_post, x_prior, p_prior, cross) -> None:
@@ -360,8 +398,7 @@ class FilterHistory:
         """The posterior after the update at ``t_s`` (s): the segment's last, for now."""
         seg = self._open
         if seg is not None:
-            seg.tail = (float(t_s), x, p)
-            seg.tail_count = seg.count
+            seg.set_tail(float(t_s), x, p)
 
     # ------------------------------------------------------------------ smoothing
 

@@ -40,7 +40,7 @@ from .acquisition import Acquirer, OrientationCarrier, rotation_angle
 from .incline import InclineEstimator
 from .model import ACCEL, OFFSETS, ModelNoise, PoseFilter
 from .noise import NoiseModel
-from .smoother import FilterHistory
+from .smoother import LIFT_ONSET_S, FilterHistory
 from .refusal import Refusal, carried as carried_refusal, diagnose
 from .stillness import StillWindow
 from .ukf import wrap_pi
@@ -554,9 +554,10 @@ class Tracker:
         return _cross_norm(u.w_body, u.f_body) / max(_norm(u.f_body), 1e-9) * u.dt
 
     def lift(self, t_s: float, reason: str) -> dict[str, Any]:
-        """Off the pipe: the gyroscope carries the orientation from here; the ``lifted`` event."""
+        """Off the pipe: the gyroscope carries the orientation from here; the ``lifted`` event.
+        The smoother's segment ends before the lift began (:data:`.smoother.LIFT_ONSET_S`)."""
         if self.history is not None:
-            self.history.end()
+            self.history.end(before_s=t_s - LIFT_ONSET_S)
         self.carrier = self.carrier_from_filter()
         self.machine.fire(Trigger.LIFT)
         self.settle.clear()
