@@ -31,7 +31,6 @@ WIP = "issue 11: estimator work in progress"
 #: (recording, goal) pairs today's estimator misses (first 60 s; today's numbers in the comments).
 XFAIL = {
     ("broad_31", "rest_vs_vqf"),  # 0.35 deg at rest, VQF 0.22; the modelled estimator: 0.29 vs 0.19 (full recording)
-    ("broad_12", "motion_within"),  # the modelled estimator: 98.5 % of 68 claimed in motion in the first 60 s (one pose)
 }
 
 
