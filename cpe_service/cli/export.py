@@ -16,11 +16,10 @@ as an ordinary file with the coverage recomputed from its cycles.  See ``docs/nd
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
-from .args import add_config
+from .args import InputError, add_config, read_coverage_file, read_pose_file
 
 COMMAND = "export"
 HELP = "write a session (poses and coverage) as an .nde file for C-scan software"
@@ -68,7 +67,6 @@ def _from_nde(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     from ..config import load_config
-    from ..records import read_poses
     from ..report.nde import GridSnapshot, NdeError, write_nde
     from ..report.plot import coverage_from_poses
 
@@ -84,35 +82,23 @@ def run(args: argparse.Namespace) -> int:
         cfg, poses = _from_nde(args)
         if poses is None:
             return 2
+        if not poses:
+            print(f"cpe export: {args.poses} holds no pose records", file=sys.stderr)
+            return 2
     else:
         if args.config is None:
             print("cpe export: no --config given: using the default probe and pipe (pipe.od_mm=507); "
                   "pass the session's --config FILE", file=sys.stderr)
         cfg = load_config(args.config, args.overrides)
-    try:
-        poses = poses if poses is not None else list(read_poses(args.poses))
-    except FileNotFoundError:
-        print(f"cpe export: {args.poses}: no such file (give the poses from `cpe process ... -o POSES.jsonl`)",
-              file=sys.stderr)
-        return 2
-    except (OSError, ValueError) as exc:
-        print(f"cpe export: cannot read poses {args.poses}: {exc}", file=sys.stderr)
-        return 2
-    if not poses:
-        print(f"cpe export: {args.poses} holds no pose records", file=sys.stderr)
-        return 2
     record = grid_payload = None
-    if args.coverage:
-        try:
-            doc = json.loads(Path(args.coverage).read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            print(f"cpe export: cannot read the coverage record {args.coverage}: {exc}", file=sys.stderr)
-            return 2
-        record = doc.get("record", doc) if isinstance(doc, dict) else None
-        if not isinstance(record, dict) or "covered_fraction" not in record:
-            print(f"cpe export: {args.coverage} is not a coverage record (no covered_fraction)", file=sys.stderr)
-            return 2
-        grid_payload = doc.get("grid") or record.get("grid")
+    try:
+        if poses is None:
+            poses = read_pose_file("cpe export", args.poses)
+        if args.coverage:
+            record, grid_payload = read_coverage_file("cpe export", args.coverage)
+    except InputError as exc:
+        print(exc, file=sys.stderr)
+        return 2
     if grid_payload is not None:
         grid = GridSnapshot.from_payload(grid_payload, record)
     else:

@@ -14,11 +14,10 @@ its poses, grid, coverage record and configuration.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
-from .args import add_config
+from .args import InputError, add_config, read_coverage_file, read_pose_file
 
 COMMAND = "plot"
 HELP = "draw the coverage map (unrolled pipe, gaps, tracks) and a clock face to PNG or SVG"
@@ -42,7 +41,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..config import load_config
-    from ..records import read_poses
     from ..report.plot import plot_coverage
 
     out = Path(args.output)
@@ -55,33 +53,14 @@ def run(args: argparse.Namespace) -> int:
         print("cpe plot: no --config given: using the default probe and pipe (pipe.od_mm=507, "
               "probe.footprint_width_mm=90); pass --config FILE for yours", file=sys.stderr)
     cfg = load_config(args.config, args.overrides)
-    try:
-        poses = list(read_poses(args.poses))
-    except FileNotFoundError:
-        print(f"cpe plot: {args.poses}: no such file (give the poses from `cpe process ... -o POSES.jsonl`)",
-              file=sys.stderr)
-        return 2
-    except (OSError, ValueError) as exc:
-        print(f"cpe plot: cannot read poses {args.poses}: {exc}", file=sys.stderr)
-        return 2
-    if not poses:
-        print(f"cpe plot: {args.poses} holds no pose records", file=sys.stderr)
-        return 2
     record = grid = None
-    if args.coverage:
-        try:
-            doc = json.loads(Path(args.coverage).read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            print(f"cpe plot: cannot read the coverage record {args.coverage}: {exc}", file=sys.stderr)
-            return 2
-        if not isinstance(doc, dict):
-            print(f"cpe plot: {args.coverage} is not a coverage record (a JSON object)", file=sys.stderr)
-            return 2
-        record = doc.get("record", doc)
-        grid = doc.get("grid") or record.get("grid")
-        if "covered_fraction" not in record:
-            print(f"cpe plot: {args.coverage} is not a coverage record (no covered_fraction)", file=sys.stderr)
-            return 2
+    try:
+        poses = read_pose_file("cpe plot", args.poses)
+        if args.coverage:
+            record, grid = read_coverage_file("cpe plot", args.coverage)
+    except InputError as exc:
+        print(exc, file=sys.stderr)
+        return 2
     try:
         rec = plot_coverage(out, poses, cfg, record=record, grid=grid, title=args.title, dpi=args.dpi)
     except OSError as exc:
@@ -117,11 +96,10 @@ def _plot_nde(args: argparse.Namespace, out: Path) -> int:
     record = session.record
     if args.coverage:
         try:
-            record = json.loads(Path(args.coverage).read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            print(f"cpe plot: cannot read the coverage record {args.coverage}: {exc}", file=sys.stderr)
+            record, _ = read_coverage_file("cpe plot", args.coverage)
+        except InputError as exc:
+            print(exc, file=sys.stderr)
             return 2
-        record = record.get("record", record)
     try:
         rec = plot_coverage(out, session.poses, cfg, record=record, grid=session.grid_payload(), title=args.title,
                             dpi=args.dpi)
