@@ -4,7 +4,9 @@ Run: ``python benchmarks/identical.py --against OTHER_CHECKOUT [--seconds 15]``
 
 Simulates a few scenarios at several rates (this checkout's simulator), feeds
 each through ``cpe_service.engine.Engine`` of this checkout and of the other
-one (its ``.venv/bin/python``, its own code), in chunks of a few sizes, and
+one (its ``.venv/bin/python``, its own code), in chunks of a few sizes, both
+with ``feed`` and as the daemon feeds (``updates``, then ``update_coverage(0.1)``
+after every chunk: "(daemon)" rows), and
 compares every pose (``stamp_ns``, the host's wall clock, left out), every
 event and the final coverage record.  Prints one line per case; exits 1 when
 any differs.
@@ -23,7 +25,8 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 THIS_REPO = HERE.parent
 CASES = [("axial-tracks", 1600.0, 700), ("axial-tracks", 200.0, 65536), ("turnaround", 200.0, 4096),
-         ("clock-sweep", 400.0, 1000), ("rocking", 800.0, 333), ("sensor-loss", 200.0, 999), ("top-tracks", 200.0, 5000)]
+         ("clock-sweep", 400.0, 1000), ("rocking", 800.0, 333), ("sensor-loss", 200.0, 999), ("top-tracks", 200.0, 5000),
+         ("taps", 200.0, 37)]
 
 
 def _strip(rec):
@@ -57,6 +60,20 @@ def child_main(capture_dir: str, out: str) -> int:
         poses += o.poses
         events += o.events
         result[name] = {"poses": _strip(poses), "events": _strip(events), "coverage": eng.coverage_record()}
+        if not hasattr(Engine, "updates"):
+            continue
+        # as the daemon feeds: each chunk's updates one by one, then the map in 0.1 s batches
+        eng = Engine(cfg)
+        poses, events = [], []
+        for i in range(0, len(data), chunk):
+            for o in eng.updates(data[i:i + chunk]):
+                poses += o.poses
+                events += o.events
+            events += eng.update_coverage(0.1).events
+        o = eng.flush()
+        poses += o.poses
+        events += o.events
+        result[f"{name} (daemon)"] = {"poses": _strip(poses), "events": _strip(events), "coverage": eng.coverage_record()}
     Path(out).write_text(json.dumps(result, sort_keys=True, default=str), encoding="utf-8")
     return 0
 
@@ -95,9 +112,12 @@ def main(argv: list[str] | None = None) -> int:
     mine, theirs = outs.values()
     differ = 0
     for name in mine:
+        if name not in theirs:
+            print(f"{name:34s} not run by {a.against.name}")
+            continue
         same = {k: mine[name][k] == theirs[name][k] for k in ("poses", "events", "coverage")}
         differ += not all(same.values())
-        print(f"{name:24s} {len(mine[name]['poses']):5d} poses: " + ", ".join(
+        print(f"{name:34s} {len(mine[name]['poses']):5d} poses: " + ", ".join(
             f"{k} {'identical' if v else 'DIFFER'}" for k, v in same.items()))
     print(f"{THIS_REPO.name} vs {a.against.name}: {'identical' if not differ else f'{differ} cases differ'}")
     return 1 if differ else 0

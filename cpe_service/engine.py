@@ -104,6 +104,11 @@ class Engine:
         self._cov_events: list[dict[str, Any]] = []
         self._windows: list[PlacementWindow] = []
         self._t_newest = -math.inf  # device time (s) of the newest pose queued
+        # Estimator feeds so far, and (feeds, min_interval_s) when update_coverage last found
+        # nothing to paint: nothing it decides on changes between feeds, so the daemon's call
+        # after every read (thousands a second) returns at once until the next feed.
+        self._feeds = 0
+        self._cov_idle: tuple[int, float] | None = None
         #: ``smooth="full"``: the smoothed session (after :meth:`flush`), with the back-fill.
         self.session_poses: list[dict[str, Any]] = []
         self._t_offset = 0.0
@@ -211,6 +216,9 @@ class Engine:
             return Output()
         if self.full and not flush:
             return Output()
+        idle = (self._feeds, float(min_interval_s))
+        if not flush and idle == self._cov_idle:
+            return Output()
         lag_cut = math.inf if flush else self._t_newest - self.lag_s
         cutoff = lag_cut
         if self.backfill and not flush:
@@ -231,6 +239,7 @@ class Engine:
         n_ev = sum(1 for e in events if not float(e.get("t_s", -math.inf)) > cutoff)
         if not flush and not n_ev:
             if not n_pose or (min_interval_s > 0 and poses[n_pose - 1]["t_s"] - poses[0]["t_s"] < min_interval_s):
+                self._cov_idle = idle
                 return Output()
         release, self._cov_poses = poses[:n_pose], poses[n_pose:]
         if n_ev == len(events):
@@ -265,6 +274,7 @@ class Engine:
                     if p["quality"] == "ok":
                         p["quality"] = "degraded"
         windows = self.estimator.take_placements()
+        self._feeds += 1  # the estimator changed: update_coverage decides afresh
         out = Output(poses, events, False)
         if self.coverage is not None and (poses or events or windows):
             self._cov_poses.extend(poses)
