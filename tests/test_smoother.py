@@ -176,7 +176,7 @@ def test_a_long_segment_is_smoothed_block_by_block(monkeypatch):
     monkeypatch.setattr(sm, "BLOCK", 16)  # 100 links: six blocks and a rest
     hist, _, _ = _run_segment(100, 1.0, 0.3)
     seg = hist._segments[0]
-    assert len(seg.blocks) == 6 and len(seg.links) == 4
+    assert len(seg.blocks) == 6 and len(seg.links) + len(seg._raw) == 4  # the rest pending or reduced
     (t, x, p, xp, pp, c), xf, pfs = _stacked(hist)
     xs, ps = rts(x, p, xp, pp, c, xf[-1], pfs[-1])
     got = hist.smooth()

@@ -63,6 +63,9 @@ TWO_PI = 2.0 * math.pi
 ANGLES = (0, 1)
 #: Links gathered in lists before they are stacked into one block of arrays (full history).
 BLOCK = 1024
+#: Predictions kept as the filter gave them before they are reduced to links in one stacked
+#: :func:`gain` (the smoother reads them only after a lag or at the end).
+PENDING = 16
 #: How long (s) before a lift shows the motion that makes it begins (see the module docstring):
 #: a lifted segment's tail is its posterior this long before the lift.  Measured on the
 #: simulator's lifts (turnaround, inclined, tremor, slide): 0.1 to 0.3 s give the same results.
@@ -261,24 +264,49 @@ class _Segment:
         # the last posteriors (t, x, P, links recorded then): where a lifted segment may end
         self.recent: deque[tuple[float, np.ndarray, np.ndarray, int]] = deque(maxlen=recent)
         self._tri: tuple[np.ndarray, np.ndarray] | None = None
+        self._raw: list[tuple] = []  # predictions not reduced to links yet (add)
 
     def add(self, t_post: float, x, p, x_prior, p_prior, cross) -> None:
-        g, m = gain(p, p_prior, cross, self.consider)
-        if self._tri is None:
-            self._tri = np.triu_indices(len(x))
-        link = (t_post, x, x_prior, g, m[self._tri], p[:2, :2])
+        """One prediction, kept as the filter gave it until :data:`PENDING` of them are
+        reduced in one stacked :func:`gain` (a tenth of the cost per link, and off the
+        filter's update: the pose leaves before its link is reduced)."""
         self.count += 1
+        self._raw.append((t_post, x, x_prior, p, p_prior, cross))
+        if len(self._raw) >= PENDING:
+            self._reduce()
+
+    def _reduce(self) -> None:
+        """The pending predictions reduced to links (:func:`gain`, stacked), in order."""
+        raw, self._raw = self._raw, []
+        if not raw:
+            return
+        t_post, x, x_prior, p, p_prior, cross = zip(*raw)
+        p = np.stack(p)
+        g, m = gain(p, np.stack(p_prior), np.stack(cross), self.consider)
+        if self._tri is None:
+            self._tri = np.triu_indices(len(x[0]))
+        iu, ju = self._tri
+        tri = m[:, iu, ju]
+        pf = p[:, :2, :2]
         if self.maxlen is not None:
             if self._ring is None:
-                self._ring = [np.empty((self.maxlen,) + np.shape(v)) for v in link]
-            for arr, v in zip(self._ring, link):
-                arr[self._head] = v
-            self._head = (self._head + 1) % self.maxlen
+                self._ring = [np.empty((self.maxlen,) + np.shape(v)) for v in (t_post[0], x[0], x_prior[0], g[0], tri[0], pf[0])]
+            ring = self._ring
+            for i in range(len(raw)):
+                h = self._head
+                ring[0][h] = t_post[i]
+                ring[1][h] = x[i]
+                ring[2][h] = x_prior[i]
+                ring[3][h] = g[i]
+                ring[4][h] = tri[i]
+                ring[5][h] = pf[i]
+                self._head = (h + 1) % self.maxlen
             return
-        self.links.append((t_post, x, x_prior, g, m[self._tri], p[:2, :2].copy()))
-        if len(self.links) >= BLOCK:
-            self.blocks.append(self._stack(self.links))
-            self.links = []
+        for i in range(len(raw)):
+            self.links.append((t_post[i], x[i], x_prior[i], g[i], tri[i], pf[i]))
+            if len(self.links) >= BLOCK:
+                self.blocks.append(self._stack(self.links))
+                self.links = []
 
     @staticmethod
     def _stack(links) -> tuple[np.ndarray, ...]:
@@ -306,6 +334,7 @@ class _Segment:
 
     def _stored(self) -> list[tuple[np.ndarray, ...]]:
         """Every link kept, oldest first, as blocks of (t, x, x^-, G, M upper triangle, P[:2, :2])."""
+        self._reduce()
         parts = list(self.blocks)
         if self.links:
             parts.append(self._stack(self.links))
