@@ -66,6 +66,7 @@ from .. import __version__
 from ..config import Config
 from ..records import RUN_ID
 from ..errors import ConfigurationError, DeviceError, EstimationError, ProtocolError, SessionError
+from .heap import HeapTrimmer
 from .ratelog import RateLimitedLog, clip, logfmt
 from .sdnotify import Notifier
 
@@ -277,6 +278,7 @@ class Daemon:
         self.started_utc = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
         self._opener_thread: _SessionOpener | None = None
         self._grid_cache: tuple[float, dict[str, Any]] | None = None
+        self._heap = HeapTrimmer()  # the C heap's free pages back to the system, among the chores
 
     # ------------------------------------------------------------------ control
 
@@ -816,7 +818,7 @@ class Daemon:
                 self.state = "finished"
                 self._stop.wait(READ_TIMEOUT_S)
             now = time.monotonic()
-            # The periodic work (the coverage record, status, watchdog) runs right after a
+            # The periodic work (the coverage record, status, watchdog, the heap's trim) runs right after a
             # pose has left, when the next one is a filter period away, or while no bytes
             # come: never between a packet and the pose it completes (at most CHORES_LATE_S late).
             if not (produced or not data or now >= next_chores):
@@ -831,6 +833,7 @@ class Daemon:
             if wd is not None and now >= next_wd:
                 next_wd = now + wd
                 self.notifier.watchdog()
+            self._heap.maybe_trim(now)
 
     def _shutdown(self) -> None:
         """Within a second whatever the device or the disk do: queued commands answered,
