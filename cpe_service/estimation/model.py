@@ -26,7 +26,7 @@ common offset is removed before, :mod:`.stillness`):
   constant offset does), not as white noise; it moves faster while the
   temperature changes (``gyro_tco``).
 * The accelerometer offsets are first-order Gauss-Markov: ``o' = phi o``,
-  ``phi = exp(-dt / tau - turn / TURN_RAD)``.  What a sensor reads as its
+  ``phi = exp(-dt / tau - (turn / TURN_RAD) s_o)``.  What a sensor reads as its
   offset is its zero-g offset plus what its residual scale and cross-axis
   errors make of gravity (``accel_scale_error``) and what the misalignment
   ``delta_s`` of its true frame against the configured mount makes of it
@@ -34,7 +34,11 @@ common offset is removed before, :mod:`.stillness`):
   per axis, none along gravity), which change as gravity
   turns in the sensor's frame: so the offsets decorrelate with the angle
   ``turn`` (rad) by which gravity turned in the sensor frame over the update,
-  besides time.  Their stationary variance is ``sigma_o(T)^2 + (e g)^2 + (sigma_m,s g)^2``;
+  besides time, but only in the share ``s_o = ((e g)^2 + (sigma_m,s g)^2) /
+  (sigma_o(T)^2 + (e g)^2 + (sigma_m,s g)^2)`` of their variance that the
+  orientation makes (the zero-g offset does not change as the sensor turns: to
+  first order the noise a turn injects is ``2 turn / TURN_RAD`` times the
+  orientation part alone).  Their stationary variance is ``sigma_o(T)^2 + (e g)^2 + (sigma_m,s g)^2``;
   what the temperature has changed since the calibration widens
   ``sigma_o(T)`` and each update's temperature change makes them wander
   faster (``accel_tco``).
@@ -494,10 +498,15 @@ class PoseFilter:
             q[2, 2] = q[3, 3] = dt**2 * va
         # gyro offset: random walk, faster while the temperature changes
         q_diag[GYRO_BIAS] = n.gyro_bias_walk**2 * dt + (n.gyro_tco * dtemp_k) ** 2
-        # accelerometer offsets: Gauss-Markov in time and in the angle gravity turned, o' = phi o
-        phi = math.exp(-dt / n.offset_tau_s - turn_rad / TURN_RAD)
-        f_diag[7:13] = phi
+        # accelerometer offsets: Gauss-Markov in time and in the angle gravity turned, o' = phi o;
+        # turning decorrelates only the part of each offset that the orientation errors make of
+        # gravity (its share of the stationary variance), not the zero-g offset
         stationary = self.offset_var + self.orient_var
+        if turn_rad > 0.0:
+            phi = np.exp(-dt / n.offset_tau_s - (turn_rad / TURN_RAD) * (self.orient_var / stationary))
+        else:
+            phi = math.exp(-dt / n.offset_tau_s)
+        f_diag[7:13] = phi
         q_diag[7:13] = (1.0 - phi * phi) * stationary + (n.accel_tco * dtemp_k) ** 2
         # unexplained acceleration: Gauss-Markov, a' = phi_a a
         if accel_var is not None:
