@@ -30,7 +30,7 @@ from cpe_service.estimation.model import (
     ModelNoise,
     PoseFilter,
 )
-from cpe_service.estimation.model import ACCEL
+from cpe_service.estimation.model import ACCEL, TURN_RAD
 from cpe_service.estimation.ukf import residual_x, state_add, state_mean
 
 DEG = math.pi / 180.0
@@ -323,3 +323,21 @@ def test_the_mount_tolerance_enters_the_offsets_prior_per_sensor():
     f.initialize_pose(1.0, 0.2, np.diag([1e-4, 1e-4]))
     f.predict(0.01, np.zeros(3), turn_rad=0.5)  # turning decorrelates towards the same stationary variance
     np.testing.assert_allclose(np.diag(f.P)[7:13], d, rtol=1e-9)
+
+
+def test_turning_forgets_only_what_the_orientation_makes_of_the_offsets():
+    # s0's mount exact, s1's 1 deg tolerance: a turn decorrelates s1's offsets by the share of
+    # their variance that the misalignment makes of gravity, and s0's (no orientation part) not at all
+    noise = ModelNoise(**{**NOISE.__dict__, "mount_std": (0.0, 1.0 * DEG)})
+    f = PoseFilter(PROBE, PIPE, MOUNTS, noise)
+    f.initialize_pose(1.0, 0.2, np.diag([1e-4, 1e-4]))
+    dt, turn = 0.01, 0.5
+    f.x[7:13] = 0.02
+    f.predict(dt, np.zeros(3), turn_rad=turn)
+    orient = (1.0 * DEG * f.g) ** 2
+    share = orient / (0.03**2 + orient)
+    time_only = math.exp(-dt / NOISE.offset_tau_s)
+    np.testing.assert_allclose(f.F.diagonal()[7:10], time_only, rtol=1e-12)
+    np.testing.assert_allclose(f.F.diagonal()[10:13], time_only * math.exp(-turn / TURN_RAD * share), rtol=1e-12)
+    np.testing.assert_allclose(f.x[7:10], 0.02 * time_only, rtol=1e-12)  # the zero-g offsets kept
+    assert f.x[10] < f.x[7]
