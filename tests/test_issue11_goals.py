@@ -87,7 +87,7 @@ TODAY: dict[str, tuple[float, float]] = {
     "clock-sweep": (0.2576, 0.2623),
 }
 
-WIP = "issue 11: estimator work in progress"
+WIP = "issue 11 miss, measured (the reasons are the comments in XFAIL)"
 #: (scenario, goal) pairs today's estimator misses.
 XFAIL: set[tuple[str, str]] = {
     # integrity today (share of claimed poses within 3 sigma, on these captures)
@@ -95,9 +95,10 @@ XFAIL: set[tuple[str, str]] = {
     # switch, no encoder: gravity alone cannot tell it from a placement) and the later rests
     # whose orientation happens to lie within the carried orientation's tolerance of a pose
     ("bare-imu", "integrity"),
-    # the modelled estimator (issue 11): omega at 12:00 during the +-60 deg sweeps, 0.32 deg against 0.24 + 0.05;
-    # with the unit's accelerometer offsets zeroed 0.16: the offset states forget what the sweep teaches
-    # as gravity turns in the sensor frame, because they also carry the mount misalignment (no state of its own)
+    # omega at 12:00 at rest before and after the +-60 deg sweeps, 0.31 deg against 0.24 + 0.05 (accuracy.py);
+    # with the unit's accelerometer offsets zeroed 0.16: the residual scale error (0.2 % on s0's y axis: 0.018
+    # m/s^2 at +-60 deg) reads as an offset that changes with the clock angle, and the offset states (no scale
+    # states) cannot learn the zero-g offset under it
     ("clock-sweep", "omega"),
 }
 

@@ -27,10 +27,10 @@ pytest.importorskip("vqf")
 DIR = VECTORS / "real_imu"
 RECORDINGS = ("broad_03", "broad_12", "broad_24", "broad_31")
 HEAD_S = 60.0
-WIP = "issue 11: estimator work in progress"
+WIP = "issue 11 miss, measured (see XFAIL)"
 #: (recording, goal) pairs today's estimator misses (first 60 s; today's numbers in the comments).
 XFAIL = {
-    ("broad_31", "rest_vs_vqf"),  # 0.35 deg at rest, VQF 0.22; the modelled estimator: 0.29 vs 0.19 (full recording)
+    ("broad_31", "rest_vs_vqf"),  # at rest 0.32 deg against VQF 0.19 + 0.1 (full recording, real_imu.py); CPE follows the accelerometers' direction there
 }
 
 
