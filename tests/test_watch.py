@@ -7,6 +7,8 @@ import subprocess
 import sys
 import time
 
+import pytest
+
 from cpe_service.client import Coverage, Event, Gap, Liveliness, Pose, Status, Track
 from cpe_service.client.watch import WatchView, clock_face, frame_for_terminal
 
@@ -134,6 +136,7 @@ def test_live_view_redraws_in_place_on_a_terminal():
         watch = subprocess.Popen(
             [sys.executable, "-m", "cpe_service", "watch", "tty-1", "--connect", f"tcp/127.0.0.1:{port}", "--interval", "0.1"],
             cwd=REPO, stdin=slave, stdout=slave, stderr=subprocess.PIPE,
+            env=dict(os.environ, PYTHONFAULTHANDLER="1"),
         )
         os.close(slave)
         out = b""
@@ -144,7 +147,25 @@ def test_live_view_redraws_in_place_on_a_terminal():
                 if r:
                     out += os.read(master, 65536)
             watch.send_signal(signal.SIGINT)
-            assert watch.wait(10) == 0
+            # read on while it stops, as a terminal does (a pty nobody reads blocks the writer)
+            end = time.monotonic() + 20.0
+            while watch.poll() is None and time.monotonic() < end:
+                r, _, _ = select.select([master], [], [], 0.1)
+                if r:
+                    try:
+                        os.read(master, 65536)
+                    except OSError:  # the terminal's other end closed: it is exiting
+                        try:
+                            watch.wait(max(0.0, end - time.monotonic()))
+                        except subprocess.TimeoutExpired:
+                            pass
+                        break
+            if watch.poll() is None:
+                watch.send_signal(signal.SIGABRT)  # PYTHONFAULTHANDLER: every thread's stack on stderr
+                watch.wait(5)
+                pytest.fail("cpe watch did not exit within 20 s of SIGINT; its threads:\n"
+                            + watch.stderr.read().decode("utf-8", "replace")[-6000:])
+            assert watch.returncode == 0
         finally:
             if watch.poll() is None:
                 watch.kill()
