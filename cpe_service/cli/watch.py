@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
 import time
 
@@ -86,6 +87,9 @@ def run(args: argparse.Namespace) -> int:
                 sys.stdout.write(view.render() + ("\n" if i + 1 < frames else ""))
                 sys.stdout.flush()
             return 0
+        # Ctrl-C (SIGINT) ends the view, also where it was started with SIGINT ignored (a
+        # background job of a script inherits that, and Python then raises no KeyboardInterrupt)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
         try:
             first = True
             while True:
