@@ -289,18 +289,16 @@ class _Segment:
         tri = m[:, iu, ju]
         pf = p[:, :2, :2]
         if self.maxlen is not None:
+            cols = (np.asarray(t_post, dtype=float), np.stack(x), np.stack(x_prior), g, tri, pf)
             if self._ring is None:
-                self._ring = [np.empty((self.maxlen,) + np.shape(v)) for v in (t_post[0], x[0], x_prior[0], g[0], tri[0], pf[0])]
-            ring = self._ring
-            for i in range(len(raw)):
-                h = self._head
-                ring[0][h] = t_post[i]
-                ring[1][h] = x[i]
-                ring[2][h] = x_prior[i]
-                ring[3][h] = g[i]
-                ring[4][h] = tri[i]
-                ring[5][h] = pf[i]
-                self._head = (h + 1) % self.maxlen
+                self._ring = [np.empty((self.maxlen,) + c.shape[1:]) for c in cols]
+            # written round from the head; of a batch longer than the ring only its last maxlen
+            n = len(raw)
+            keep = min(n, self.maxlen)
+            slots = (self._head + np.arange(n - keep, n)) % self.maxlen
+            for arr, c in zip(self._ring, cols):
+                arr[slots] = c[n - keep:]
+            self._head = (self._head + n) % self.maxlen
             return
         for i in range(len(raw)):
             self.links.append((t_post[i], x[i], x_prior[i], g[i], tri[i], pf[i]))
